@@ -1,0 +1,57 @@
+# The two commands of the README, and the steps they need. Make is used (rather than a shell
+# script) because it redoes only what is out of date: the venv is rebuilt only when the lock
+# file changes, and `make demo` / `make test` on a fresh clone create everything from nothing.
+#
+#   make demo   planner + hardware bridge (mock CAN) follow the paper's S-bend, with plots
+#   make test   colcon build + colcon test, pytest's own summary, non-zero on any failure
+#
+# Extra arguments: make demo DEMO_ARGS="--scenario helix --speedup 4"
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed-$(shell cat requirements/lock.txt | md5sum | cut -c1-12)
+DEMO_ARGS ?=
+# colcon's own work folders; COLCON_IGNORE keeps colcon from crawling the venv.
+COLCON := source $(VENV)/bin/activate && colcon
+COLCON_ARGS := --base-paths . --build-base build --install-base install
+
+.PHONY: demo test build venv bench reproduce lock clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements/lock.txt
+	rm -rf $(VENV)
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r requirements/top-level.in -c requirements/lock.txt
+	$(VENV)/bin/python -m pip check
+	touch $(VENV)/COLCON_IGNORE
+	touch $@
+
+build: $(STAMP)
+	$(COLCON) build $(COLCON_ARGS) --event-handlers console_cohesion+
+
+test: build
+	rm -rf build/snake_path_follower/pytest_results
+	$(COLCON) test $(COLCON_ARGS) --event-handlers console_direct+ \
+		--pytest-args -p no:cacheprovider -o console_output_style=classic; \
+	status=$$?; \
+	$(COLCON) test-result --test-result-base build --verbose && exit $$status
+
+demo: build
+	source install/setup.bash && install/snake_path_follower/lib/snake_path_follower/demo $(DEMO_ARGS)
+
+reproduce: build
+	source install/setup.bash && install/snake_path_follower/lib/snake_path_follower/reproduce
+
+bench: build
+	source install/setup.bash && install/snake_path_follower/lib/snake_path_follower/bench $(BENCH_ARGS)
+
+# Re-resolve the pinned set from requirements/top-level.in (needs network access to PyPI).
+lock:
+	rm -rf /tmp/spf-lock && $(PYTHON) -m venv /tmp/spf-lock
+	/tmp/spf-lock/bin/pip install --quiet -r requirements/top-level.in
+	/tmp/spf-lock/bin/pip freeze --all | grep -v '^pip==' > requirements/lock.txt
+
+clean:
+	rm -rf build install log $(VENV)

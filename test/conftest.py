@@ -1,0 +1,14 @@
+"""Shared test set-up: every test run gets a ROS domain of its own.
+
+Parallel runs on one machine (two developers, CI beside a demo) must not hear each other's
+topics, so each pytest session picks a ROS_DOMAIN_ID from its process id (unless one is set on
+purpose) and keeps discovery on this host. Subprocesses started by tests inherit both.
+"""
+
+import os
+
+if 'SPF_KEEP_ROS_DOMAIN' not in os.environ:
+    # 1..100: inside the range every RMW accepts, away from the common default 0.
+    os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('MPLBACKEND', 'Agg')
