@@ -12,3 +12,17 @@ if 'SPF_KEEP_ROS_DOMAIN' not in os.environ:
     os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+import pytest  # noqa: E402 - the environment above must be set before rclpy is imported
+
+from ros_support import RosHarness  # noqa: E402
+
+
+@pytest.fixture
+def ros():
+    """An rclpy context, helper node and spinning executor, shut down after the test."""
+    harness = RosHarness()
+    try:
+        yield harness
+    finally:
+        harness.shutdown()

@@ -1,0 +1,193 @@
+"""What the ROS tests share: spinning nodes in-process, recording topics, installed executables.
+
+Two ways a test talks to the nodes:
+- in-process: `RosHarness` owns an rclpy context, a helper node and a multi-threaded executor
+  spinning in a thread; the node under test is added to the same executor.
+- as a real subprocess started from the installed executable, exactly as `ros2 run` would:
+  `NodeProcess` (found through the ament index of the install space that colcon sources).
+
+Waiting is always for a condition with a deadline (`wait_for`), never a fixed sleep.
+"""
+
+import os
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+PACKAGE = 'snake_path_follower'
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     reliability=ReliabilityPolicy.RELIABLE)
+
+
+def installed_executable(name):
+    """Path of an executable as `ros2 run snake_path_follower <name>` would find it."""
+    path = os.path.join(get_package_prefix(PACKAGE), 'lib', PACKAGE, name)
+    assert os.access(path, os.X_OK), f'{path} is not installed (run colcon build first)'
+    return path
+
+
+def installed_config(name):
+    """Path of a YAML file installed under share/snake_path_follower/config."""
+    path = os.path.join(get_package_share_directory(PACKAGE), 'config', name)
+    assert os.path.isfile(path), f'{path} is not installed'
+    return path
+
+
+def wait_for(predicate, timeout, interval=0.01, what='condition'):
+    """Poll `predicate` until it is true; fail the test with `what` after `timeout` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f'timed out after {timeout:.1f} s waiting for {what}')
+
+
+class Recording:
+    """Messages of one topic with their arrival times (monotonic seconds)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._items = []
+
+    def append(self, msg):
+        with self._lock:
+            self._items.append((time.monotonic(), msg))
+
+    @property
+    def messages(self):
+        with self._lock:
+            return [msg for _, msg in self._items]
+
+    @property
+    def arrival_times(self):
+        with self._lock:
+            return [stamp for stamp, _ in self._items]
+
+    def __len__(self):
+        with self._lock:
+            return len(self._items)
+
+    def last(self):
+        with self._lock:
+            return self._items[-1][1] if self._items else None
+
+    def clear(self):
+        with self._lock:
+            self._items.clear()
+
+
+class RosHarness:
+    """An rclpy context with a helper node, spun by a multi-threaded executor in a thread."""
+
+    def __init__(self, name='test_harness'):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: B902 - the executor stops when the context shuts down
+            pass
+
+    def add_node(self, node):
+        """Spin `node` (created with `context=harness.context`) in the same executor."""
+        self.executor.add_node(node)
+        return node
+
+    def record(self, msg_type, topic, qos=10):
+        """Subscribe `topic` and return the Recording its messages go to."""
+        recording = Recording()
+        self.node.create_subscription(msg_type, topic, recording.append, qos)
+        return recording
+
+    def publisher(self, msg_type, topic, qos=10):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def call(self, srv_type, name, request=None, timeout=5.0):
+        """Call a service and return its response (fails the test on timeout)."""
+        client = self.node.create_client(srv_type, name)
+        wait_for(client.service_is_ready, timeout, what=f'service {name}')
+        future = client.call_async(request if request is not None else srv_type.Request())
+        wait_for(future.done, timeout, what=f'response of {name}')
+        self.node.destroy_client(client)
+        return future.result()
+
+    def wait_for_subscribers(self, publisher, count=1, timeout=10.0):
+        wait_for(lambda: publisher.get_subscription_count() >= count, timeout,
+                 what=f'{count} subscriber(s) on {publisher.topic_name}')
+
+    def shutdown(self):
+        self.executor.shutdown(timeout_sec=2.0)
+        for node in list(self.executor.get_nodes()):
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+
+class NodeProcess:
+    """An installed executable run as a subprocess, with its output kept for assertions."""
+
+    def __init__(self, executable, params_files=(), parameters=None, args=(), name=None,
+                 env=None):
+        self.name = name or executable
+        command = [installed_executable(executable), *args]
+        ros_args = []
+        for path in params_files:
+            ros_args += ['--params-file', path]
+        for key, value in (parameters or {}).items():
+            ros_args += ['-p', f'{key}:={_ros_arg_value(value)}']
+        if ros_args:
+            command += ['--ros-args', *ros_args]
+        self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{self.name}-', suffix='.log')
+        self.process = subprocess.Popen(
+            command, stdout=self._log, stderr=subprocess.STDOUT,
+            env={**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})})
+
+    def output(self):
+        self._log.flush()
+        with open(self._log.name) as log:
+            return log.read()
+
+    def alive(self):
+        return self.process.poll() is None
+
+    def stop(self, timeout=10.0):
+        """Stop as Ctrl-C would (SIGINT), then harder; return the exit code."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout)
+        return self.process.returncode
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        self._log.close()
+
+
+def _ros_arg_value(value):
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(_ros_arg_value(v) for v in value) + ']'
+    return str(value)
