@@ -1,4 +1,5 @@
-"""Shared test set-up: every test run gets a ROS domain of its own.
+"""
+Shared test set-up: every test run gets a ROS domain of its own.
 
 Parallel runs on one machine (two developers, CI beside a demo) must not hear each other's
 topics, so each pytest session picks a ROS_DOMAIN_ID from its process id (unless one is set on
@@ -20,7 +21,7 @@ from ros_support import RosHarness  # noqa: E402
 
 @pytest.fixture
 def ros():
-    """An rclpy context, helper node and spinning executor, shut down after the test."""
+    """Yield an rclpy context, helper node and spinning executor; shut them down after."""
     harness = RosHarness()
     try:
         yield harness

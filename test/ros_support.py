@@ -1,4 +1,5 @@
-"""What the ROS tests share: spinning nodes in-process, recording topics, installed executables.
+"""
+What the ROS tests share: spinning nodes in-process, recording topics, installed executables.
 
 Two ways a test talks to the nodes:
 - in-process: `RosHarness` owns an rclpy context, a helper node and a multi-threaded executor

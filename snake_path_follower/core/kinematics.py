@@ -1,4 +1,5 @@
-"""Kinematics of a chain of universal joints on a feed axis.
+"""
+Kinematics of a chain of universal joints on a feed axis.
 
 Axis convention (REP 103, shared by the planner, the cable model and the encoders):
     The base frame is the `snake_base` frame: the feed axis is +x, the entry point is the origin.
