@@ -10,36 +10,15 @@ Two ways a test talks to the nodes:
 Waiting is always for a condition with a deadline (`wait_for`), never a fixed sleep.
 """
 
-import os
-import signal
-import subprocess
-import tempfile
 import threading
 import time
 
-from ament_index_python.packages import get_package_prefix, get_package_share_directory
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-
-PACKAGE = 'snake_path_follower'
-
-LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                     reliability=ReliabilityPolicy.RELIABLE)
-
-
-def installed_executable(name):
-    """Path of an executable as `ros2 run snake_path_follower <name>` would find it."""
-    path = os.path.join(get_package_prefix(PACKAGE), 'lib', PACKAGE, name)
-    assert os.access(path, os.X_OK), f'{path} is not installed (run colcon build first)'
-    return path
-
-
-def installed_config(name):
-    """Path of a YAML file installed under share/snake_path_follower/config."""
-    path = os.path.join(get_package_share_directory(PACKAGE), 'config', name)
-    assert os.path.isfile(path), f'{path} is not installed'
-    return path
+# Re-exported for the tests: the package's own subprocess runner and QoS profiles.
+from snake_path_follower.node_processes import (  # noqa: F401
+    installed_config, installed_executable, NodeProcess)
+from snake_path_follower.nodes.qos import LATCHED_PATH  # noqa: F401
 
 
 def wait_for(predicate, timeout, interval=0.01, what='condition'):
@@ -138,57 +117,3 @@ class RosHarness:
             node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=5.0)
-
-
-class NodeProcess:
-    """An installed executable run as a subprocess, with its output kept for assertions."""
-
-    def __init__(self, executable, params_files=(), parameters=None, args=(), name=None,
-                 env=None):
-        self.name = name or executable
-        command = [installed_executable(executable), *args]
-        ros_args = []
-        for path in params_files:
-            ros_args += ['--params-file', path]
-        for key, value in (parameters or {}).items():
-            ros_args += ['-p', f'{key}:={_ros_arg_value(value)}']
-        if ros_args:
-            command += ['--ros-args', *ros_args]
-        self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{self.name}-', suffix='.log')
-        self.process = subprocess.Popen(
-            command, stdout=self._log, stderr=subprocess.STDOUT,
-            env={**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})})
-
-    def output(self):
-        self._log.flush()
-        with open(self._log.name) as log:
-            return log.read()
-
-    def alive(self):
-        return self.process.poll() is None
-
-    def stop(self, timeout=10.0):
-        """Stop as Ctrl-C would (SIGINT), then harder; return the exit code."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout)
-        return self.process.returncode
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.stop()
-        self._log.close()
-
-
-def _ros_arg_value(value):
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, (list, tuple)):
-        return '[' + ','.join(_ros_arg_value(v) for v in value) + ']'
-    return str(value)

@@ -1,0 +1,97 @@
+"""
+Start the package's installed executables as subprocesses, the way `ros2 run` finds them.
+
+Used by the demo, the benchmarks and the end-to-end tests. No ROS imports beyond the ament
+index, so it also works where only the install space is on AMENT_PREFIX_PATH.
+"""
+
+import os
+import signal
+import subprocess
+import tempfile
+
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+PACKAGE = 'snake_path_follower'
+
+
+def installed_executable(name):
+    """Path of an executable as `ros2 run snake_path_follower <name>` would find it."""
+    path = os.path.join(get_package_prefix(PACKAGE), 'lib', PACKAGE, name)
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f'{path} is not installed (run colcon build first)')
+    return path
+
+
+def installed_config(name):
+    """Path of a YAML file installed under share/snake_path_follower/config."""
+    path = os.path.join(get_package_share_directory(PACKAGE), 'config', name)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f'{path} is not installed')
+    return path
+
+
+def ros_arg_value(value):
+    """Format a Python value for `--ros-args -p name:=value`."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(ros_arg_value(v) for v in value) + ']'
+    if isinstance(value, str) and value == '':
+        return "''"
+    return str(value)
+
+
+class NodeProcess:
+    """An installed executable run as a subprocess, its output kept in a temporary log."""
+
+    def __init__(self, executable, params_files=(), parameters=None, args=(), name=None,
+                 env=None):
+        self.name = name or executable
+        command = [installed_executable(executable), *args]
+        ros_args = []
+        for path in params_files:
+            ros_args += ['--params-file', path]
+        for key, value in (parameters or {}).items():
+            ros_args += ['-p', f'{key}:={ros_arg_value(value)}']
+        if ros_args:
+            command += ['--ros-args', *ros_args]
+        self.command = command
+        self._log = tempfile.NamedTemporaryFile('w+', prefix=f'{self.name}-', suffix='.log')
+        self.process = subprocess.Popen(
+            command, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env={**os.environ, 'PYTHONUNBUFFERED': '1', **(env or {})})
+
+    @property
+    def pid(self):
+        return self.process.pid
+
+    def output(self):
+        """Return everything the process printed so far."""
+        self._log.flush()
+        with open(self._log.name) as log:
+            return log.read()
+
+    def alive(self):
+        return self.process.poll() is None
+
+    def stop(self, timeout=10.0):
+        """Stop as Ctrl-C would (SIGINT), then harder; return the exit code."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout)
+        return self.process.returncode
+
+    def close(self):
+        self.stop()
+        self._log.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
