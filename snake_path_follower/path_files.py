@@ -11,9 +11,8 @@ import csv
 import os
 
 import numpy as np
-import yaml
-
 from snake_path_follower.core import scenarios
+import yaml
 
 
 class PathFileError(ValueError):

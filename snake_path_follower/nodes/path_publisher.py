@@ -14,13 +14,13 @@ A scenario or file that cannot be used is a start-up error: the node logs why an
 
 import math
 
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
 import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
 
 from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.nodes.qos import LATCHED_PATH
