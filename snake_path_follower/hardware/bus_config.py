@@ -1,0 +1,268 @@
+"""
+Configuration of the CAN side (no ROS): node ids, COB-IDs, scalings, limits, timing.
+
+`DEFAULTS` is the single list of settings, with their defaults and descriptions; the ROS node
+declares one parameter per entry (the same names, flat) and `config/hardware_bridge.yaml`
+repeats them. `BusConfig.from_dict` validates a plain dict (from ROS parameters or a YAML file)
+and derives what the master and the mock need (drive and encoder lists, cable model, scalings).
+
+Drive order (also the order of the drive lists below): the cable drives of section 1 (cables
+k = 0, 1, 2 as in cable_model), then section 2, ..., then the feed drive. Cable drive node ids
+default to 1..3n, the feed drive to 3n + 1 and the encoder modules (one per joint, base first) to
+32 + i. COB-IDs follow the rule base + node id with the bases configurable (CiA 301 pre-defined
+connection set by default).
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import List
+
+import numpy as np
+
+from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.cable_model import (
+    CableModel, DriveLimits, FeedScaling, ServoScaling)
+
+_N = 6  # sections of the default (paper) robot
+
+# name: (default, description). Lists stand for "one value per drive/joint" (or one value
+# for all, where said).
+DEFAULTS = {
+    'mock': (False, 'simulate the drives and encoders on the bus (python-can virtual)'),
+    'interface': ('socketcan', 'python-can interface (socketcan on the robot, virtual in mock)'),
+    'channel': ('can0', 'python-can channel'),
+    'bitrate': (1000000, 'CAN bit rate (bit/s); used where the interface sets it'),
+    'control_period': (0.01, 'SYNC and setpoint period (s); 0x60C2 of every drive is set to it'),
+    'heartbeat_period': (0.05, 'producer heartbeat time written to 0x1017 of every node (s)'),
+    'heartbeat_timeout': (0.1, 'a node whose heartbeat is older than this is stale (s)'),
+    'encoder_sync_divider': (5, 'encoder modules send their TPDO every Nth SYNC'),
+    'encoder_timeout': (0.1, 'an encoder whose TPDO is older than this is stale (s)'),
+    'drive_timeout': (0.05, 'a drive whose TPDO is older than this is stale (s)'),
+    'command_timeout': (0.5, 'no joint/feed command for this long: hold position (s)'),
+    'step_period': (0.2, 'command period assumed until command stamps tell it (s)'),
+    'auto_enable': (False, 'enable the drives at start-up without a service call'),
+    'sdo_timeout': (0.3, 'SDO response timeout during configuration (s)'),
+    'link_lengths': ([0.185] * _N, 'joint-to-joint length of every link (m); sets n'),
+    'joint_limit': (math.radians(30.0), 'cone limit of every joint bending angle (rad)'),
+    'hole_radius': (0.012, 'radius of the cable holes (m)'),
+    'disk_offset': (0.008, 'distance of the disk faces from each joint centre (m)'),
+    'section_phase': ([i * 2.0 * math.pi / 3.0 / _N for i in range(_N)],
+                      'angle of cable 0 of every section about the link x axis (rad)'),
+    'cable_node_ids': (list(range(1, 3 * _N + 1)), 'node ids of the cable drives (3 per section)'),
+    'feed_node_id': (3 * _N + 1, 'node id of the feed drive'),
+    'encoder_node_ids': (list(range(33, 33 + _N)), 'node ids of the joint encoder modules'),
+    'rpdo_cob_base': (ol.RPDO1_BASE, 'RPDO1 COB-ID = this + node id (512 = 0x200)'),
+    'tpdo_cob_base': (ol.TPDO1_BASE, 'TPDO1 COB-ID = this + node id (384 = 0x180)'),
+    'pulley_radius': (0.01, 'cable pulley radius (m)'),
+    'gear_ratio': (10.0, 'motor turns per pulley turn'),
+    'counts_per_rev': (4096, 'drive position counts per motor turn'),
+    'cable_directions': ([1], 'counting direction of every cable drive (+1/-1; one for all)'),
+    'cable_zero_offsets': ([0.0], 'counts of every cable drive at the straight pose (one=all)'),
+    'pretension': (0.0005, 'cable taken up beyond the straight length (m)'),
+    'cable_travel': ([-0.04, 0.04], 'allowed cable length change [min, max] (m)'),
+    'max_cable_speed': (0.03, 'cable speed limit (m/s)'),
+    'feed_counts_per_metre': (1.0e6, 'feed drive counts per metre'),
+    'feed_direction': (1, 'counting direction of the feed drive'),
+    'feed_zero_offset': (0.0, 'feed drive counts at feed position 0'),
+    'feed_travel': ([-0.01, 1.2], 'allowed feed position [min, max] (m)'),
+    'max_feed_speed': (0.05, 'feed speed limit (m/s)'),
+    'encoder_counts_per_rad': (2.0 ** 14 / (2.0 * math.pi), 'encoder counts per radian'),
+    'encoder_directions': ([1], 'direction of every encoder channel, pitch/yaw per joint'),
+    'encoder_zero_offsets': ([0.0], 'encoder counts at angle 0, pitch/yaw per joint (one=all)'),
+    'mock_lag': (0.02, 'mock: time constant of a drive following its setpoint (s)'),
+    'mock_speed_factor': (2.0, 'mock: drive speed limit as a multiple of the command limits'),
+    'mock_cable_elasticity': (0.0, 'mock: fraction of every length change lost to stretch'),
+}
+
+
+class ConfigError(ValueError):
+    """An invalid hardware configuration value, with the parameter's name."""
+
+
+@dataclass
+class DriveConfig:
+    """One CiA 402 drive: a cable drive (section, cable) or the feed drive."""
+
+    name: str
+    node_id: int
+    kind: str  # 'cable' or 'feed'
+    section: int = -1  # 0-based section of a cable drive
+    cable: int = -1  # 0..2
+    rpdo_cob_id: int = 0
+    tpdo_cob_id: int = 0
+    min_counts: int = ol.INT32_MIN
+    max_counts: int = ol.INT32_MAX
+
+
+@dataclass
+class EncoderConfig:
+    """One joint encoder module (pitch and yaw of one joint)."""
+
+    name: str
+    node_id: int
+    joint: int  # 0-based
+    tpdo_cob_id: int = 0
+
+
+@dataclass
+class BusConfig:
+    """Validated configuration with everything derived from it."""
+
+    values: dict
+    drives: List[DriveConfig] = field(default_factory=list)
+    encoders: List[EncoderConfig] = field(default_factory=list)
+
+    def __getattr__(self, name):
+        """Return a setting as an attribute (config.control_period)."""
+        values = self.__dict__.get('values', {})
+        if name in values:
+            return values[name]
+        raise AttributeError(name)
+
+    @property
+    def n_sections(self):
+        return len(self.values['link_lengths'])
+
+    @property
+    def n_cables(self):
+        return 3 * self.n_sections
+
+    @property
+    def joint_names(self):
+        """Names in the planner's order: joint_1_pitch, joint_1_yaw, joint_2_pitch, ..."""
+        return [f'joint_{i + 1}_{axis}' for i in range(self.n_sections)
+                for axis in ('pitch', 'yaw')]
+
+    @property
+    def joint_limits(self):
+        return np.broadcast_to(np.asarray(self.values['joint_limit'], dtype=float),
+                               (self.n_sections,)).copy()
+
+    def cable_model(self):
+        return CableModel(self.n_sections, self.hole_radius, self.disk_offset,
+                          self.section_phase, link_lengths=self.link_lengths)
+
+    def servo_scalings(self):
+        """One ServoScaling per cable drive (in drive order)."""
+        return [ServoScaling(self.pulley_radius, self.gear_ratio, self.counts_per_rev,
+                             direction=int(self.cable_directions[i]),
+                             zero_offset=float(self.cable_zero_offsets[i]),
+                             pretension=self.pretension)
+                for i in range(self.n_cables)]
+
+    def feed_scaling(self):
+        return FeedScaling(self.feed_counts_per_metre, int(self.feed_direction),
+                           float(self.feed_zero_offset))
+
+    def drive_limits(self):
+        """Return the DriveLimits of all drives (counts), from cable_travel and feed_travel."""
+        return DriveLimits([d.min_counts for d in self.drives],
+                           [d.max_counts for d in self.drives])
+
+    @classmethod
+    def from_dict(cls, given=None):
+        """Validate `given` (missing keys take DEFAULTS) and derive drives and encoders."""
+        given = dict(given or {})
+        unknown = sorted(set(given) - set(DEFAULTS))
+        if unknown:
+            raise ConfigError(f'unknown hardware setting(s): {", ".join(unknown)}')
+        values = {key: given.get(key, default) for key, (default, _) in DEFAULTS.items()}
+        for key, value in values.items():
+            if isinstance(value, tuple):
+                values[key] = list(value)
+        config = cls(values)
+        config._validate()
+        config._derive()
+        return config
+
+    def _positive(self, *names):
+        for name in names:
+            value = self.values[name]
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f'{name} must be a positive number, got {value!r}')
+
+    def _per_item(self, name, count):
+        value = list(self.values[name])
+        if len(value) == 1:
+            value = value * count
+        if len(value) != count:
+            raise ConfigError(f'{name} needs 1 or {count} values, got {len(value)}')
+        self.values[name] = value
+
+    def _validate(self):
+        v = self.values
+        self._positive('bitrate', 'control_period', 'heartbeat_period', 'heartbeat_timeout',
+                       'encoder_timeout', 'drive_timeout', 'command_timeout', 'step_period',
+                       'sdo_timeout', 'hole_radius', 'disk_offset', 'pulley_radius',
+                       'gear_ratio', 'counts_per_rev', 'feed_counts_per_metre',
+                       'max_cable_speed', 'max_feed_speed', 'encoder_counts_per_rad',
+                       'mock_lag', 'mock_speed_factor')
+        n = len(v['link_lengths'])
+        if n < 1:
+            raise ConfigError('link_lengths needs at least one link')
+        ol.interpolation_period(v['control_period'])  # raises if not representable
+        if int(v['encoder_sync_divider']) < 1 or int(v['encoder_sync_divider']) > 240:
+            raise ConfigError('encoder_sync_divider must be 1..240 (CiA 301 transmission type)')
+        if v['heartbeat_timeout'] <= v['heartbeat_period']:
+            raise ConfigError('heartbeat_timeout must exceed heartbeat_period')
+        if v['encoder_timeout'] <= v['control_period'] * int(v['encoder_sync_divider']):
+            raise ConfigError('encoder_timeout must exceed the encoder period '
+                              '(control_period * encoder_sync_divider)')
+        if v['drive_timeout'] <= v['control_period']:
+            raise ConfigError('drive_timeout must exceed control_period')
+        if len(v['section_phase']) == 1:
+            v['section_phase'] = list(v['section_phase']) * n
+        if len(v['section_phase']) != n:
+            raise ConfigError(f'section_phase needs {n} values')
+        limit = np.asarray(v['joint_limit'], dtype=float)
+        if limit.size not in (1, n) or np.any(~(limit > 0)) or np.any(limit >= math.pi / 2):
+            raise ConfigError('joint_limit must be in (0, pi/2), one value or one per joint')
+        if len(v['cable_node_ids']) != 3 * n:
+            raise ConfigError(f'cable_node_ids needs {3 * n} ids (3 per section)')
+        if len(v['encoder_node_ids']) != n:
+            raise ConfigError(f'encoder_node_ids needs {n} ids (one per joint)')
+        ids = list(v['cable_node_ids']) + [v['feed_node_id']] + list(v['encoder_node_ids'])
+        if len(set(ids)) != len(ids) or any(not 1 <= int(i) <= 127 for i in ids):
+            raise ConfigError('node ids must be distinct and within 1..127')
+        self._per_item('cable_directions', 3 * n)
+        self._per_item('cable_zero_offsets', 3 * n)
+        self._per_item('encoder_directions', 2 * n)
+        self._per_item('encoder_zero_offsets', 2 * n)
+        for name in ('cable_directions', 'encoder_directions'):
+            if any(int(d) not in (1, -1) for d in v[name]):
+                raise ConfigError(f'{name} must be +1 or -1')
+        if int(v['feed_direction']) not in (1, -1):
+            raise ConfigError('feed_direction must be +1 or -1')
+        for name in ('cable_travel', 'feed_travel'):
+            if len(v[name]) != 2 or not v[name][0] < v[name][1]:
+                raise ConfigError(f'{name} must be [min, max] with min < max')
+        if not 0.0 <= v['mock_cable_elasticity'] < 0.5:
+            raise ConfigError('mock_cable_elasticity must be in [0, 0.5)')
+
+    def _derive(self):
+        v = self.values
+        n = self.n_sections
+        self.drives = []
+        scalings = self.servo_scalings()
+        for i in range(n):
+            for k in range(3):
+                node = int(v['cable_node_ids'][3 * i + k])
+                ends = scalings[3 * i + k].to_counts(np.asarray(v['cable_travel'], float))
+                self.drives.append(DriveConfig(
+                    f'cable_{i + 1}_{k}', node, 'cable', i, k,
+                    v['rpdo_cob_base'] + node, v['tpdo_cob_base'] + node,
+                    ol.clamp_int32(math.floor(min(ends))), ol.clamp_int32(math.ceil(max(ends)))))
+        feed = int(v['feed_node_id'])
+        ends = self.feed_scaling().to_counts(np.asarray(v['feed_travel'], float))
+        self.drives.append(DriveConfig(
+            'feed', feed, 'feed', rpdo_cob_id=v['rpdo_cob_base'] + feed,
+            tpdo_cob_id=v['tpdo_cob_base'] + feed,
+            min_counts=ol.clamp_int32(math.floor(min(ends))),
+            max_counts=ol.clamp_int32(math.ceil(max(ends)))))
+        self.encoders = [
+            EncoderConfig(f'joint_{j + 1}', int(node), j, v['tpdo_cob_base'] + int(node))
+            for j, node in enumerate(v['encoder_node_ids'])]
+        cob_ids = [d.rpdo_cob_id for d in self.drives] + [d.tpdo_cob_id for d in self.drives]
+        cob_ids += [e.tpdo_cob_id for e in self.encoders]
+        if len(set(cob_ids)) != len(cob_ids) or any(not 0x80 < c <= 0x7FF for c in cob_ids):
+            raise ConfigError('PDO COB-IDs must be distinct 11-bit ids above 0x80')

@@ -1,0 +1,513 @@
+"""
+CANopen master of the snake: CiA 402 drives in CSP and joint encoder modules (no ROS).
+
+Threads and who owns what:
+- the control thread (this module) is the only one that sends on the bus once the master runs:
+  every control period it sends one RPDO (controlword + target position) to every drive;
+- the SYNC comes from python-can's periodic send (`network.sync.start`; kernel-timed on
+  SocketCAN), never from a Python loop; the control thread restarts it if it stopped;
+- canopen's Notifier thread only receives: TPDOs, heartbeats and EMCYs are decoded and handed
+  over under `self._lock`; nothing there sends or blocks.
+
+Start-up (`start`): NMT pre-operational (broadcast), per node SDO configuration (heartbeat
+time, PDO mapping and transmission types, CSP mode, 0x60C2 = SYNC period, quick stop option,
+software position limits), NMT start (broadcast), SYNC, control thread. The drive state machine
+is then walked by PDO, all drives at once (`object_layout.next_controlword`), never by the
+blocking BaseNode402 setters.
+
+Safety: motion (setpoints from the SetpointGenerator) only while the goal is 'enabled', every
+drive reports OPERATION ENABLED and every node is healthy (heartbeat, TPDO fresh, no fault);
+otherwise every enabled drive holds its last target and every other drive is sent its own
+actual position (so that enabling never jumps). A CAN send error (`can.CanError`) is logged and
+the frame retried; the node never crashes on it.
+"""
+
+from dataclasses import dataclass, field
+import logging
+import struct
+import threading
+import time
+from typing import Optional
+
+import can
+import canopen
+import numpy as np
+
+from snake_path_follower.hardware import object_layout as ol
+
+LOG = logging.getLogger(__name__)
+
+OK, WARN, ERROR = 0, 1, 2
+
+
+@dataclass
+class NodeStatus:
+    """What the master knows of one node (drive or encoder)."""
+
+    name: str
+    node_id: int
+    kind: str
+    configured: bool = False
+    config_error: str = ''
+    statusword: Optional[int] = None
+    position: Optional[int] = None
+    previous_position: Optional[int] = None
+    pdo_time: Optional[float] = None
+    previous_pdo_time: Optional[float] = None
+    heartbeat_time: Optional[float] = None
+    nmt_state: Optional[int] = None
+    emcy_code: int = 0
+    emcy_time: Optional[float] = None
+    pitch: Optional[int] = None
+    yaw: Optional[int] = None
+    previous_pitch: Optional[int] = None
+    previous_yaw: Optional[int] = None
+    health: str = 'stale'
+    level: int = ERROR
+    message: str = 'no data yet'
+
+
+@dataclass
+class Snapshot:
+    """Thread-safe copy of the master's view, taken by `DriveMaster.snapshot`."""
+
+    time: float
+    nodes: list
+    drive_state: list
+    goal: str
+    motion_allowed: bool
+    hold_reason: str
+    joint_positions: np.ndarray  # measured (encoders), planner order, NaN when unknown
+    joint_velocities: np.ndarray
+    feed: float
+    feed_velocity: float
+    sync_running: bool
+    send_errors: int
+    last_send_error: str
+    setpoints: dict = field(default_factory=dict)
+
+
+class DriveMaster:
+    """Owns a canopen.Network on a python-can bus; runs SYNC, the state machine and setpoints."""
+
+    def __init__(self, config, generator, bus=None, logger=None):
+        """Use `bus` if given (e.g. a virtual bus), else create one from the config on start."""
+        self.config = config
+        self.generator = generator
+        self.log = logger or LOG
+        self._bus = bus
+        self._own_bus = bus is None
+        self.network = None
+        self._lock = threading.Lock()  # state handed over by the Notifier thread
+        self._control_lock = threading.Lock()  # one control cycle / zeroing at a time
+        self._stop = threading.Event()
+        self._thread = None
+        self._goal = ol.GOAL_DISABLED
+        self._fault_reset_armed = False
+        self._motion_was_allowed = False
+        self._hold_reason = 'starting'
+        self._controlwords = [ol.CW_DISABLE_VOLTAGE] * len(config.drives)
+        self._targets = [None] * len(config.drives)
+        self._send_errors = 0
+        self._last_send_error = ''
+        self._last_error_log = 0.0
+        self._started_at = None
+        self._sync_running = False
+        self._health_callbacks = []
+        self._encoder_sign = np.asarray(config.encoder_directions, dtype=float)
+        self._encoder_zero = np.asarray(config.encoder_zero_offsets, dtype=float)
+        self.drives = [NodeStatus(d.name, d.node_id, 'drive') for d in config.drives]
+        self.encoders = [NodeStatus(e.name, e.node_id, 'encoder') for e in config.encoders]
+        self.cycles = 0
+
+    # --- life cycle ----------------------------------------------------------------------
+    def start(self):
+        """Configure every node, start them, start SYNC and the control thread."""
+        c = self.config
+        if self._bus is None:
+            self._bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate)
+        self.network = canopen.Network(self._bus)
+        for drive in c.drives:
+            node = canopen.RemoteNode(drive.node_id, ol.drive_dictionary(drive.node_id))
+            node.sdo.RESPONSE_TIMEOUT = c.sdo_timeout
+            self.network.add_node(node)
+        for encoder in c.encoders:
+            node = canopen.RemoteNode(
+                encoder.node_id, ol.encoder_dictionary(encoder.node_id, c.encoder_sync_divider))
+            node.sdo.RESPONSE_TIMEOUT = c.sdo_timeout
+            self.network.add_node(node)
+        self.network.connect()
+        for i, drive in enumerate(c.drives):
+            self._subscribe(drive.node_id, drive.tpdo_cob_id, self.drives[i], self._on_drive_tpdo)
+        for i, encoder in enumerate(c.encoders):
+            self._subscribe(encoder.node_id, encoder.tpdo_cob_id, self.encoders[i],
+                            self._on_encoder_tpdo)
+        self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_PRE_OPERATIONAL, 0]))
+        for i, drive in enumerate(c.drives):
+            self._configure(self.drives[i], lambda node, d=drive: self._configure_drive(node, d))
+        for i, encoder in enumerate(c.encoders):
+            self._configure(self.encoders[i],
+                            lambda node, e=encoder: self._configure_encoder(node, e))
+        self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START, 0]))
+        self._started_at = time.monotonic()
+        self._start_sync()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='drive_master', daemon=True)
+        self._thread.start()
+
+    def stop(self):
+        """Disable the drives (best effort), stop SYNC and the control thread, disconnect."""
+        if self._thread is not None:
+            self._goal = ol.GOAL_DISABLED
+            self._stop.set()
+            self._thread.join(timeout=2.0)
+            self._thread = None
+            for drive in self.config.drives:
+                try:
+                    self.network.send_message(drive.rpdo_cob_id,
+                                              ol.DRIVE_RPDO.pack(ol.CW_SHUTDOWN, 0))
+                except (can.CanError, RuntimeError):
+                    pass
+        if self.network is not None:
+            try:
+                self.network.sync.stop()
+            except Exception:  # noqa: B902 - a stopped task may raise on stop; shutting down
+                pass
+            if self._own_bus:
+                self.network.disconnect()
+            elif self.network.notifier is not None:
+                self.network.notifier.stop(1.0)
+            self.network = None
+
+    # --- commands from the node ------------------------------------------------------------
+    def enable(self, on=True):
+        """Walk all drives to OPERATION ENABLED (with fault reset) or to READY TO SWITCH ON."""
+        with self._lock:
+            self._goal = ol.GOAL_ENABLED if on else ol.GOAL_DISABLED
+            self._fault_reset_armed = bool(on)
+
+    def quick_stop(self):
+        """Quick stop every drive; they end in SWITCH ON DISABLED (enable again to move)."""
+        with self._lock:
+            self._goal = ol.GOAL_QUICK_STOP
+            self._fault_reset_armed = False
+
+    def zero(self):
+        """Re-zero cable drives and encoders at the current (straight) pose; returns offsets."""
+        with self._control_lock, self._lock:
+            counts = [d.position for d in self.drives]
+            pitch = [e.pitch for e in self.encoders]
+            yaw = [e.yaw for e in self.encoders]
+            if any(v is None for v in counts[:-1] + pitch + yaw):
+                raise RuntimeError('cannot zero: not every drive and encoder has reported')
+            zero = np.empty(2 * len(self.encoders))
+            zero[0::2], zero[1::2] = pitch, yaw
+            self._encoder_zero = zero
+            cable_zero = self.generator.zero_cables(np.asarray(counts[:-1] + [0], dtype=float))
+            for i, drive in enumerate(self.drives[:-1]):
+                if self._targets[i] is not None:
+                    self._targets[i] = drive.position
+        return {'cable_zero_offsets': cable_zero.tolist(), 'encoder_zero_offsets': zero.tolist()}
+
+    def add_health_callback(self, callback):
+        """Call `callback(snapshot)` from the control thread when any node's health changes."""
+        self._health_callbacks.append(callback)
+
+    # --- SDO configuration ---------------------------------------------------------------
+    def _configure(self, status, configure):
+        node = self.network[status.node_id]
+        for attempt in range(3):
+            try:
+                configure(node)
+                status.configured = True
+                status.config_error = ''
+                return
+            except (canopen.SdoCommunicationError, canopen.SdoAbortedError,
+                    can.CanError) as error:
+                status.config_error = f'SDO configuration failed: {error}'
+        self.log.error('%s (node %d): %s', status.name, status.node_id, status.config_error)
+
+    def _write_pdo(self, node, communication, mapping, cob_id, transmission_type, entries):
+        sdo = node.sdo
+        sdo[communication][1].raw = cob_id | ol.PDO_COB_ID_INVALID
+        sdo[communication][2].raw = transmission_type
+        sdo[mapping][0].raw = 0
+        for sub, entry in enumerate(entries, start=1):
+            sdo[mapping][sub].raw = ol.mapping_entry(*entry)
+        sdo[mapping][0].raw = len(entries)
+        sdo[communication][1].raw = cob_id
+
+    def _configure_drive(self, node, drive):
+        c = self.config
+        sdo = node.sdo
+        sdo[ol.HEARTBEAT_PRODUCER_TIME].raw = int(round(c.heartbeat_period * 1000))
+        self._write_pdo(node, ol.RPDO1_COMMUNICATION, ol.RPDO1_MAPPING, drive.rpdo_cob_id,
+                        ol.TRANSMISSION_SYNC, ol.DRIVE_RPDO_MAPPING)
+        self._write_pdo(node, ol.TPDO1_COMMUNICATION, ol.TPDO1_MAPPING, drive.tpdo_cob_id,
+                        ol.TRANSMISSION_SYNC, ol.DRIVE_TPDO_MAPPING)
+        value, index = ol.interpolation_period(c.control_period)
+        sdo[ol.INTERPOLATION_TIME_PERIOD][1].raw = value
+        sdo[ol.INTERPOLATION_TIME_PERIOD][2].raw = index
+        sdo[ol.QUICK_STOP_OPTION_CODE].raw = ol.QUICK_STOP_RAMP_THEN_DISABLED
+        sdo[ol.SOFTWARE_POSITION_LIMIT][1].raw = drive.min_counts
+        sdo[ol.SOFTWARE_POSITION_LIMIT][2].raw = drive.max_counts
+        sdo[ol.MODES_OF_OPERATION].raw = ol.MODE_CSP
+        mode = sdo[ol.MODES_OF_OPERATION].raw  # read back: a drive may refuse the mode
+        if mode != ol.MODE_CSP:
+            raise canopen.SdoCommunicationError(f'drive keeps mode {mode}, not CSP (8)')
+
+    def _configure_encoder(self, node, encoder):
+        c = self.config
+        node.sdo[ol.HEARTBEAT_PRODUCER_TIME].raw = int(round(c.heartbeat_period * 1000))
+        self._write_pdo(node, ol.TPDO1_COMMUNICATION, ol.TPDO1_MAPPING, encoder.tpdo_cob_id,
+                        int(c.encoder_sync_divider), ol.ENCODER_TPDO_MAPPING)
+
+    # --- Notifier thread: receive only ----------------------------------------------------
+    def _subscribe(self, node_id, tpdo_cob_id, status, on_tpdo):
+        self.network.subscribe(tpdo_cob_id, lambda _id, data, _t: on_tpdo(status, data))
+        self.network.subscribe(ol.HEARTBEAT_BASE + node_id,
+                               lambda _id, data, _t: self._on_heartbeat(status, data))
+        self.network.subscribe(ol.EMCY_BASE + node_id,
+                               lambda _id, data, _t: self._on_emcy(status, data))
+
+    def _on_drive_tpdo(self, status, data):
+        if len(data) < ol.DRIVE_TPDO.size:
+            return
+        statusword, position = ol.DRIVE_TPDO.unpack_from(data)
+        now = time.monotonic()
+        with self._lock:
+            status.previous_position, status.previous_pdo_time = status.position, status.pdo_time
+            status.statusword, status.position, status.pdo_time = statusword, position, now
+
+    def _on_encoder_tpdo(self, status, data):
+        if len(data) < ol.ENCODER_TPDO.size:
+            return
+        pitch, yaw = ol.ENCODER_TPDO.unpack_from(data)
+        now = time.monotonic()
+        with self._lock:
+            status.previous_pitch, status.previous_yaw = status.pitch, status.yaw
+            status.previous_pdo_time = status.pdo_time
+            status.pitch, status.yaw, status.pdo_time = pitch, yaw, now
+
+    def _on_heartbeat(self, status, data):
+        if not data:
+            return
+        with self._lock:
+            status.heartbeat_time = time.monotonic()
+            status.nmt_state = data[0] & 0x7F
+
+    def _on_emcy(self, status, data):
+        if len(data) < 3:
+            return
+        code, = struct.unpack_from('<H', data)
+        with self._lock:
+            status.emcy_code = code
+            status.emcy_time = time.monotonic()
+
+    # --- control thread ------------------------------------------------------------------
+    def _start_sync(self):
+        self.network.sync.start(self.config.control_period)
+        self._sync_running = True
+
+    def _check_sync(self):
+        task = getattr(self.network.sync._task, '_task', None)
+        stopped = getattr(task, 'stopped', False)
+        if stopped:
+            self._sync_running = False
+            try:
+                self._start_sync()
+                self.log.warning('SYNC producer had stopped (send error); restarted')
+            except can.CanError as error:
+                self._send_error(f'SYNC restart: {error}')
+
+    def _run(self):
+        period = self.config.control_period
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            deadline += period
+            try:
+                with self._control_lock:
+                    self._cycle(time.monotonic())
+            except Exception:  # noqa: B902 - the control loop must survive anything
+                self.log.exception('control cycle failed; holding')
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            elif delay < -period:
+                deadline = time.monotonic()  # overran: skip, do not burst
+
+    def _cycle(self, now):
+        self.cycles += 1
+        changed = self._update_health(now)
+        with self._lock:
+            goal = self._goal
+            armed = self._fault_reset_armed
+            states = [ol.decode_state(d.statusword) if d.statusword is not None else ol.UNKNOWN
+                      for d in self.drives]
+            positions = [d.position for d in self.drives]
+            unhealthy = [n for n in self.drives + self.encoders if n.health != 'ok']
+        all_enabled = all(s == ol.OPERATION_ENABLED for s in states)
+        if not any(s in (ol.FAULT, ol.FAULT_REACTION_ACTIVE) for s in states) and all_enabled:
+            with self._lock:
+                self._fault_reset_armed = False
+        motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy
+        if motion and not self._motion_was_allowed:
+            try:
+                self.generator.reset_from_counts(positions)
+            except ValueError as error:
+                motion = False
+                self._hold_reason = f'measured cable lengths inconsistent: {error}'
+        if motion:
+            counts = self.generator.step(now)
+            self._hold_reason = ('no command: holding' if self.generator.command_timed_out(now)
+                                 else '')
+        else:
+            self.generator.hold()
+            counts = None
+            if goal != ol.GOAL_ENABLED:
+                self._hold_reason = f'drives {goal}'
+            elif unhealthy:
+                self._hold_reason = 'holding: ' + ', '.join(
+                    f'{n.name} {n.health}' for n in unhealthy[:4])
+            elif not all_enabled:
+                self._hold_reason = 'enabling drives'
+        self._motion_was_allowed = motion
+        frames = []
+        for i, drive in enumerate(self.config.drives):
+            state = states[i]
+            drive_goal = goal
+            if state in (ol.FAULT, ol.FAULT_REACTION_ACTIVE) and not armed:
+                drive_goal = ol.GOAL_DISABLED
+            controlword = ol.next_controlword(state, drive_goal, self._controlwords[i])
+            if counts is not None:
+                target = ol.clamp_int32(counts[i])
+            elif state == ol.OPERATION_ENABLED and self._targets[i] is not None:
+                target = self._targets[i]  # hold the last target
+            else:
+                target = positions[i] if positions[i] is not None else 0
+            if state != ol.OPERATION_ENABLED and controlword == ol.CW_ENABLE_OPERATION:
+                target = positions[i] if positions[i] is not None else target
+            self._controlwords[i] = controlword
+            self._targets[i] = target
+            frames.append((drive.rpdo_cob_id, ol.DRIVE_RPDO.pack(controlword, target)))
+        self._send_frames(frames)
+        self._check_sync()
+        if changed:
+            snapshot = self.snapshot()
+            for callback in self._health_callbacks:
+                try:
+                    callback(snapshot)
+                except Exception:  # noqa: B902 - a callback must not stop the control loop
+                    self.log.exception('health callback failed')
+
+    def _send_frames(self, frames):
+        failed = []
+        for cob_id, data in frames:
+            try:
+                self.network.send_message(cob_id, data)
+            except can.CanError as error:
+                failed.append((cob_id, data, error))
+        for cob_id, data, _ in failed:  # one retry in this cycle; the next cycle sends anew
+            try:
+                self.network.send_message(cob_id, data)
+            except can.CanError as error:
+                self._send_error(f'RPDO 0x{cob_id:03X}: {error}')
+
+    def _send_retrying(self, cob_id, data, attempts=5):
+        for attempt in range(attempts):
+            try:
+                self.network.send_message(cob_id, data)
+                return True
+            except can.CanError as error:
+                self._send_error(f'0x{cob_id:03X}: {error}')
+                time.sleep(0.01 * (attempt + 1))
+        return False
+
+    def _send_error(self, text):
+        self._send_errors += 1
+        self._last_send_error = text
+        now = time.monotonic()
+        if now - self._last_error_log > 1.0:
+            self._last_error_log = now
+            self.log.error('CAN send failed (%d so far, retrying): %s', self._send_errors, text)
+
+    def _update_health(self, now):
+        """Classify every node (ok / stale / fault); return True when any level changed."""
+        c = self.config
+        grace = self._started_at is not None and now - self._started_at < max(
+            c.heartbeat_timeout, c.encoder_timeout, c.drive_timeout) + 0.05
+        changed = False
+        with self._lock:
+            for node in self.drives + self.encoders:
+                pdo_timeout = c.drive_timeout if node.kind == 'drive' else c.encoder_timeout
+                state = (ol.decode_state(node.statusword)
+                         if node.kind == 'drive' and node.statusword is not None else None)
+                if not node.configured:
+                    health, level, message = 'stale', ERROR, node.config_error or 'not configured'
+                elif state in (ol.FAULT, ol.FAULT_REACTION_ACTIVE):
+                    health, level = 'fault', ERROR
+                    message = f'fault: {state}, EMCY 0x{node.emcy_code:04X}'
+                elif node.emcy_code & 0xFF00 and node.kind == 'encoder':
+                    health, level = 'fault', ERROR
+                    message = f'fault: EMCY 0x{node.emcy_code:04X}'
+                elif node.heartbeat_time is None or now - node.heartbeat_time > \
+                        c.heartbeat_timeout:
+                    health, level = ('ok', OK) if grace else ('stale', ERROR)
+                    message = 'waiting for heartbeat' if grace else 'stale: heartbeat lost'
+                elif node.pdo_time is None or now - node.pdo_time > pdo_timeout:
+                    health, level = ('ok', OK) if grace else ('stale', ERROR)
+                    message = 'waiting for TPDO' if grace else 'stale: no TPDO'
+                elif node.nmt_state != ol.NMT_STATE_OPERATIONAL:
+                    health, level = 'stale', ERROR
+                    message = f'NMT state 0x{node.nmt_state:02X}, not operational'
+                else:
+                    health, level = 'ok', OK
+                    message = state.lower() if state else 'ok'
+                if health != node.health or level != node.level:
+                    changed = True
+                node.health, node.level, node.message = health, level, message
+        return changed
+
+    # --- snapshots -----------------------------------------------------------------------
+    def snapshot(self):
+        """Copy of the master's view: node health, measured joints and feed, hold reason."""
+        now = time.monotonic()
+        n = len(self.encoders)
+        with self._lock:
+            nodes = [NodeStatus(**vars(node)) for node in self.drives + self.encoders]
+            goal = self._goal
+            states = [ol.decode_state(d.statusword) if d.statusword is not None else ol.UNKNOWN
+                      for d in self.drives]
+            raw = np.full(2 * n, np.nan)
+            previous = np.full(2 * n, np.nan)
+            dt = np.full(2 * n, np.nan)
+            for j, e in enumerate(self.encoders):
+                if e.pitch is not None:
+                    raw[2 * j], raw[2 * j + 1] = e.pitch, e.yaw
+                if e.previous_pitch is not None:
+                    previous[2 * j], previous[2 * j + 1] = e.previous_pitch, e.previous_yaw
+                    dt[2 * j:2 * j + 2] = e.pdo_time - e.previous_pdo_time
+            feed_drive = self.drives[-1]
+            feed_counts, feed_previous = feed_drive.position, feed_drive.previous_position
+            feed_dt = ((feed_drive.pdo_time - feed_drive.previous_pdo_time)
+                       if feed_drive.previous_pdo_time is not None else None)
+            zero, sign = self._encoder_zero.copy(), self._encoder_sign
+        scale = 1.0 / self.config.encoder_counts_per_rad
+        joints = sign * (raw - zero) * scale
+        with np.errstate(invalid='ignore', divide='ignore'):
+            velocities = np.where(dt > 0, sign * (raw - previous) * scale / dt, 0.0)
+        velocities = np.nan_to_num(velocities)
+        feed_scaling = self.generator.feed_scaling
+        feed = float(feed_scaling.to_position(feed_counts)) if feed_counts is not None else \
+            float('nan')
+        feed_velocity = 0.0
+        if feed_previous is not None and feed_dt:
+            feed_velocity = float((feed_counts - feed_previous) / (
+                feed_scaling.direction * feed_scaling.counts_per_metre) / feed_dt)
+        return Snapshot(
+            time=now, nodes=nodes, drive_state=states, goal=goal,
+            motion_allowed=self._motion_was_allowed, hold_reason=self._hold_reason,
+            joint_positions=joints, joint_velocities=velocities, feed=feed,
+            feed_velocity=feed_velocity, sync_running=self._sync_running,
+            send_errors=self._send_errors, last_send_error=self._last_send_error,
+            setpoints=self.generator.status(now))

@@ -1,0 +1,358 @@
+"""
+Joint and feed commands -> drive setpoints every control period (no ROS).
+
+Interpolation: every command (position to reach one command period after its stamp, velocity
+at that point) starts a cubic Hermite segment from the current setpoint state (position and
+velocity) to the command, lasting one command period; the period is taken from the stamps of
+consecutive commands (arrival times where stamps do not help; `step_period` before the second
+command). Setpoint position and velocity therefore stay continuous from one command to the
+next. When a segment ends before the next command arrives the setpoint holds its end position;
+after `command_timeout` without commands it is reported as a hold.
+
+Clamping (every clamp is counted and reported, never silent):
+- a command beyond the cone joint limit is pulled back radially (in pitch/yaw) onto the limit;
+- each control-period step from the last setpoint to the interpolated one is shortened (same
+  direction, largest feasible fraction by bisection) until every joint is within its limit,
+  every cable's length change within `cable_travel` and every cable's speed within
+  `max_cable_speed` (cables are coupled: section i's cables cross joints 1..i, so the
+  limits are checked on the cable lengths, not joint by joint);
+- the feed is limited to `feed_travel` and `max_feed_speed`.
+Setpoints leave as drive counts in drive order (cable drives of section 1..n, cables 0..2, then
+the feed), clipped to each drive's travel in counts as a last guard.
+"""
+
+import math
+import threading
+import time
+
+import numpy as np
+
+CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'feed_speed')
+
+
+class CommandError(ValueError):
+    """A command that was rejected (unknown names, length mismatch, NaN); nothing moved."""
+
+
+def parse_command(names, positions, velocities, expected_names):
+    """
+    Validate one JointState-like command and return (positions, velocities) in expected order.
+
+    velocities may be empty (then None is returned for them). Raises CommandError with the
+    reason when names are unknown, missing or repeated, lengths differ or values are not finite.
+    """
+    names = list(names)
+    positions = list(positions)
+    velocities = list(velocities)
+    if len(positions) != len(names):
+        raise CommandError(f'{len(names)} names but {len(positions)} positions')
+    if velocities and len(velocities) != len(names):
+        raise CommandError(f'{len(names)} names but {len(velocities)} velocities')
+    unknown = [name for name in names if name not in expected_names]
+    if unknown:
+        raise CommandError(f'unknown joint name(s): {", ".join(unknown)} '
+                           f'(expected {", ".join(expected_names)})')
+    if len(set(names)) != len(names):
+        raise CommandError('a joint is named more than once')
+    missing = [name for name in expected_names if name not in names]
+    if missing:
+        raise CommandError(f'missing joint(s): {", ".join(missing)}')
+    position = np.asarray(positions, dtype=float)
+    velocity = np.asarray(velocities, dtype=float) if velocities else None
+    if not np.all(np.isfinite(position)) or (velocity is not None
+                                             and not np.all(np.isfinite(velocity))):
+        raise CommandError('positions and velocities must be finite (NaN or inf given)')
+    order = [names.index(name) for name in expected_names]
+    return position[order], (velocity[order] if velocity is not None else None)
+
+
+def bending(pitch, yaw):
+    """Bending angle(s) of universal joints: arccos(cos pitch cos yaw)."""
+    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+
+
+def clamp_to_cone(pitch, yaw, limits):
+    """Scale (pitch_i, yaw_i) of every joint beyond its cone limit back onto it; mask of clamps."""
+    pitch = np.array(pitch, dtype=float)
+    yaw = np.array(yaw, dtype=float)
+    over = bending(pitch, yaw) > limits
+    for j in np.flatnonzero(over):
+        low, high = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (low + high)
+            if bending(mid * pitch[j], mid * yaw[j]) <= limits[j]:
+                low = mid
+            else:
+                high = mid
+        pitch[j] *= low
+        yaw[j] *= low
+    return pitch, yaw, over
+
+
+class HermiteSegment:
+    """Cubic Hermite from (p0, v0) at t0 to (p1, v1) at t0 + duration; holds p1 after."""
+
+    def __init__(self, t0, duration, p0, v0, p1, v1):
+        self.t0 = t0
+        self.duration = duration
+        self.p0, self.v0, self.p1, self.v1 = (np.array(a, dtype=float)
+                                              for a in (p0, v0, p1, v1))
+
+    def evaluate(self, t):
+        """Return (position, velocity) at time t."""
+        s = (t - self.t0) / self.duration
+        if s >= 1.0:
+            return self.p1.copy(), np.zeros_like(self.p1)
+        s = max(s, 0.0)
+        h = self.duration
+        s2, s3 = s * s, s * s * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+        position = h00 * self.p0 + h10 * h * self.v0 + h01 * self.p1 + h11 * h * self.v1
+        velocity = (d00 * self.p0 + d01 * self.p1) / h + d10 * self.v0 + d11 * self.v1
+        return position, velocity
+
+
+class _CommandStream:
+    """Segment and period estimate of one command topic (joints or feed)."""
+
+    def __init__(self, default_period, timeout):
+        self.default_period = default_period
+        self.timeout = timeout
+        self.segment = None
+        self.last_stamp = None
+        self.last_arrival = None
+        self.last_position = None
+        self.period = default_period
+
+    def period_for(self, stamp, arrival):
+        """Estimate the command period from stamps (or arrivals) of consecutive commands."""
+        period = None
+        if self.last_stamp is not None and stamp is not None:
+            delta = stamp - self.last_stamp
+            if 1e-3 < delta <= self.timeout:
+                period = delta
+        if period is None and self.last_arrival is not None:
+            delta = arrival - self.last_arrival
+            if 1e-3 < delta <= self.timeout:
+                period = delta
+        self.period = period if period is not None else self.default_period
+        return self.period
+
+    def timed_out(self, now):
+        return self.last_arrival is None or now - self.last_arrival > self.timeout
+
+
+class SetpointGenerator:
+    """Interpolates commands into clamped control-period setpoints (thread-safe)."""
+
+    def __init__(self, config):
+        """Build from a BusConfig (cable model, scalings, limits, periods)."""
+        self.config = config
+        self.n = config.n_sections
+        self.dt = config.control_period
+        self.model = config.cable_model()
+        self.scalings = config.servo_scalings()
+        self.feed_scaling = config.feed_scaling()
+        self.limits = config.joint_limits
+        self.cable_travel = tuple(config.cable_travel)
+        self.feed_travel = tuple(config.feed_travel)
+        self.max_cable_step = config.max_cable_speed * self.dt
+        self.max_feed_step = config.max_feed_speed * self.dt
+        drive_limits = config.drive_limits()
+        self.min_counts, self.max_counts = drive_limits.min_counts, drive_limits.max_counts
+        self._lock = threading.Lock()
+        self._joints = _CommandStream(config.step_period, config.command_timeout)
+        self._feed = _CommandStream(config.step_period, config.command_timeout)
+        self.position = np.zeros(2 * self.n)  # joint setpoint, planner order
+        self.velocity = np.zeros(2 * self.n)
+        self.feed = 0.0
+        self.feed_velocity = 0.0
+        self._lengths = self.model.length_changes(self.position[0::2], self.position[1::2])
+        self.clamp_counts = dict.fromkeys(CLAMP_KINDS, 0)
+        self.last_clamp = ''
+        self.last_clamp_time = None
+        self._update_scaling_arrays()
+
+    def _update_scaling_arrays(self):
+        self._zero = np.array([s.zero_offset for s in self.scalings])
+        self._sign_cpm = np.array([s.direction * s.counts_per_metre for s in self.scalings])
+        self._pretension = np.array([s.pretension for s in self.scalings])
+
+    # --- commands (ROS threads) ------------------------------------------------------------
+    def command_joints(self, position, velocity=None, stamp=None, now=None):
+        """Start a segment to a validated joint command (planner order, rad, rad/s)."""
+        now = time.monotonic() if now is None else now
+        position = np.asarray(position, dtype=float)
+        pitch, yaw, over = clamp_to_cone(position[0::2], position[1::2], self.limits)
+        with self._lock:
+            stream = self._joints
+            period = stream.period_for(stamp, now)
+            if velocity is None:
+                previous = stream.last_position
+                velocity = (np.zeros_like(position) if previous is None
+                            else (position - previous) / period)
+            velocity = np.array(velocity, dtype=float)
+            if np.any(over):
+                joints = ', '.join(str(j + 1) for j in np.flatnonzero(over))
+                self._report('joint_limit', f'command beyond the joint limit at joint(s) '
+                             f'{joints}: clamped onto the limit', now)
+                for j in np.flatnonzero(over):
+                    velocity[2 * j:2 * j + 2] = 0.0
+            target = np.empty_like(position)
+            target[0::2], target[1::2] = pitch, yaw
+            stream.segment = HermiteSegment(now, period, self.position, self.velocity,
+                                            target, velocity)
+            stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
+
+    def command_feed(self, position, velocity=None, stamp=None, now=None):
+        """Start a segment of the feed (m, m/s)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            stream = self._feed
+            period = stream.period_for(stamp, now)
+            if velocity is None:
+                previous = stream.last_position
+                velocity = 0.0 if previous is None else (position - previous) / period
+            target = min(max(float(position), self.feed_travel[0]), self.feed_travel[1])
+            if target != position:
+                self._report('feed_travel', f'feed command {position:.4f} m beyond the feed '
+                             f'travel {self.feed_travel}: clamped', now)
+                velocity = 0.0
+            stream.segment = HermiteSegment(now, period, [self.feed], [self.feed_velocity],
+                                            [target], [float(velocity)])
+            stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
+
+    # --- control thread ------------------------------------------------------------------
+    def reset_from_counts(self, counts):
+        """Make the setpoint state the drives' measured state (counts in drive order)."""
+        counts = np.asarray(counts, dtype=float)
+        lengths = (self._pretension - (counts[:-1] - self._zero) / self._sign_cpm)
+        pitch, yaw = self.model.joint_angles(
+            lengths.reshape(self.n, 3) + self.model.straight_lengths())
+        with self._lock:
+            self.position[0::2], self.position[1::2] = pitch, yaw
+            self.velocity[:] = 0.0
+            self.feed = float(self.feed_scaling.to_position(counts[-1]))
+            self.feed_velocity = 0.0
+            self._lengths = lengths.reshape(self.n, 3)
+            self._joints.segment = self._feed.segment = None
+
+    def hold(self):
+        """Stop where the setpoint is (drops the segments; velocity zero)."""
+        with self._lock:
+            self._joints.segment = self._feed.segment = None
+            self.velocity[:] = 0.0
+            self.feed_velocity = 0.0
+
+    def command_timed_out(self, now=None):
+        """Return True when joints or feed had no command within command_timeout."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            return self._joints.timed_out(now) or self._feed.timed_out(now)
+
+    def step(self, now=None):
+        """Advance one control period; return the drive counts (float array, drive order)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self._step_joints(now)
+            self._step_feed(now)
+            return self.counts()
+
+    def counts(self):
+        """Drive counts of the current setpoint (drive order)."""
+        cables = self._zero + self._sign_cpm * (self._pretension - self._lengths.ravel())
+        feed = self.feed_scaling.to_counts(self.feed)
+        return np.clip(np.append(cables, feed), self.min_counts, self.max_counts)
+
+    def _step_joints(self, now):
+        segment = self._joints.segment
+        if segment is None:
+            self.velocity[:] = 0.0
+            return
+        desired, velocity = segment.evaluate(now)
+        start = self.position.copy()
+        delta = desired - start
+        lengths, reason = self._feasible(start + delta)
+        if reason is None:
+            self.position, self.velocity, self._lengths = desired, velocity, lengths
+            return
+        low, high = 0.0, 1.0
+        best = self._lengths
+        for _ in range(12):
+            mid = 0.5 * (low + high)
+            candidate, why = self._feasible(start + mid * delta)
+            if why is None:
+                low, best = mid, candidate
+            else:
+                high, reason = mid, why
+        self.position = start + low * delta
+        self.velocity = low * delta / self.dt
+        self._lengths = best
+        self._report(reason, f'{reason.replace("_", " ")} limit: setpoint step shortened '
+                     f'to {100 * low:.0f} %', now)
+
+    def _feasible(self, position):
+        """(length changes, None) if `position` is within every limit, else (None, reason)."""
+        pitch, yaw = position[0::2], position[1::2]
+        if np.any(bending(pitch, yaw) > self.limits + 1e-12):
+            return None, 'joint_limit'
+        lengths = self.model.length_changes(pitch, yaw)
+        if np.any(lengths < self.cable_travel[0]) or np.any(lengths > self.cable_travel[1]):
+            return None, 'cable_travel'
+        if np.max(np.abs(lengths - self._lengths)) > self.max_cable_step:
+            return None, 'cable_speed'
+        return lengths, None
+
+    def _step_feed(self, now):
+        segment = self._feed.segment
+        if segment is None:
+            self.feed_velocity = 0.0
+            return
+        desired, velocity = segment.evaluate(now)
+        desired, velocity = float(desired[0]), float(velocity[0])
+        step = desired - self.feed
+        if abs(step) > self.max_feed_step:
+            step = math.copysign(self.max_feed_step, step)
+            velocity = step / self.dt
+            self._report('feed_speed', 'feed speed limit: setpoint step shortened', now)
+        self.feed += step
+        self.feed_velocity = velocity
+
+    def _report(self, kind, message, now):
+        self.clamp_counts[kind] += 1
+        self.last_clamp = message
+        self.last_clamp_time = now
+
+    # --- zeroing -------------------------------------------------------------------------
+    def zero_cables(self, counts):
+        """Re-zero the cable drives: the measured counts become the straight pose."""
+        counts = np.asarray(counts, dtype=float)
+        with self._lock:
+            for scaling, measured in zip(self.scalings, counts[:-1]):
+                scaling.zero_offset = float(measured - scaling.direction
+                                            * scaling.counts_per_metre * scaling.pretension)
+            self._update_scaling_arrays()
+            self.position[:] = 0.0
+            self.velocity[:] = 0.0
+            self._lengths = np.zeros((self.n, 3))
+            self._joints.segment = None
+        return self._zero.copy()
+
+    def status(self, now=None):
+        """Snapshot for diagnostics: setpoint, clamps, command timeout."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            return {
+                'position': self.position.copy(),
+                'feed': self.feed,
+                'clamp_counts': dict(self.clamp_counts),
+                'last_clamp': self.last_clamp,
+                'clamped_recently': (self.last_clamp_time is not None
+                                     and now - self.last_clamp_time < 1.0),
+                'joint_command_age': (None if self._joints.last_arrival is None
+                                      else now - self._joints.last_arrival),
+                'feed_command_age': (None if self._feed.last_arrival is None
+                                     else now - self._feed.last_arrival),
+                'command_period': self._joints.period,
+            }
