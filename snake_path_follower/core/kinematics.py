@@ -16,6 +16,8 @@ Axis convention (REP 103, shared by the planner, the cable model and the encoder
     arccos(cos(pitch_i) * cos(yaw_i)); the cone joint limit bounds it.
 """
 
+import math
+
 import numpy as np
 
 
@@ -28,3 +30,113 @@ def joint_rotation(pitch, yaw):
         [sy * cp, cy, sy * sp],
         [-sp, 0.0, cp],
     ])
+
+
+def _as_chain_points(points):
+    """Return `points` as a float ((n+1), 3) array with n >= 1, or raise ValueError."""
+    array = np.asarray(points, dtype=float)
+    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] < 2:
+        raise ValueError(f'joint points must be an (n+1) x 3 array with n >= 1, got shape '
+                         f'{array.shape}')
+    return array
+
+
+def forward_kinematics(base_displacement, pitch, yaw, link_lengths):
+    """
+    Return the joint points a_1..a_(n+1) ((n+1) x 3, m) of an arrangement.
+
+    The first joint point is a_1 = (base_displacement - sum(link_lengths), 0, 0): the base
+    displacement is the feed travel from the start, where the straight body's tip is at the
+    origin. Link i runs along the x axis of R_i = R_(i-1) Rz(yaw_i) Ry(pitch_i), R_0 = I.
+    """
+    lengths = np.asarray(link_lengths, dtype=float).reshape(-1)
+    pitch = np.asarray(pitch, dtype=float).reshape(-1)
+    yaw = np.asarray(yaw, dtype=float).reshape(-1)
+    n = lengths.size
+    if pitch.size != n or yaw.size != n:
+        raise ValueError(f'forward_kinematics: {n} links need {n} pitch and yaw angles, got '
+                         f'{pitch.size} and {yaw.size}')
+    points = np.zeros((n + 1, 3))
+    points[0, 0] = float(base_displacement) - float(lengths.sum())
+    rotation = np.eye(3)
+    for i in range(n):
+        rotation = rotation @ joint_rotation(pitch[i], yaw[i])
+        points[i + 1] = points[i] + lengths[i] * rotation[:, 0]
+    return points
+
+
+def chain_angles(points):
+    """
+    Return (pitch, yaw, bending) lists of floats for joint points given as 3-tuples.
+
+    The inverse kinematics of the universal-joint chain in plain Python floats (the
+    follower's per-step path; `inverse_kinematics` wraps it). Joint i's link direction u in
+    the previous link's frame is (cos y cos p, sin y cos p, -sin p), so yaw = atan2(u_y, u_x)
+    and pitch = atan2(-u_z, hypot(u_x, u_y)); at pitch = +-90 deg yaw is undefined and 0 is
+    used. Yaw is in (-pi, pi], pitch in [-pi/2, pi/2].
+    """
+    # Frame axes of the previous link (columns of R_(i-1)), starting with the base frame.
+    xx, xy, xz = 1.0, 0.0, 0.0
+    yx, yy, yz = 0.0, 1.0, 0.0
+    zx, zy, zz = 0.0, 0.0, 1.0
+    pitch, yaw, bending = [], [], []
+    hypot, atan2 = math.hypot, math.atan2
+    px, py, pz = points[0]
+    for qx, qy, qz in points[1:]:
+        dx, dy, dz = qx - px, qy - py, qz - pz
+        px, py, pz = qx, qy, qz
+        norm = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / norm, dy / norm, dz / norm
+        # The link direction in the previous link's frame.
+        ux = xx * dx + xy * dy + xz * dz
+        uy = yx * dx + yy * dy + yz * dz
+        uz = zx * dx + zy * dy + zz * dz
+        horizontal = hypot(ux, uy)
+        p = atan2(-uz, horizontal)
+        y = atan2(uy, ux) if horizontal > 1e-15 else 0.0
+        pitch.append(p)
+        yaw.append(y)
+        bending.append(atan2(hypot(uy, uz), ux))
+        cy, sy = math.cos(y), math.sin(y)
+        cp, sp = math.cos(p), math.sin(p)
+        # R_i = R_(i-1) Rz(y) Ry(p): new y axis = -sy X + cy Y; new z = cy sp X + sy sp Y + cp Z.
+        ny = (-sy * xx + cy * yx, -sy * xy + cy * yy, -sy * xz + cy * yz)
+        nz = (cy * sp * xx + sy * sp * yx + cp * zx, cy * sp * xy + sy * sp * yy + cp * zy,
+              cy * sp * xz + sy * sp * yz + cp * zz)
+        xx, xy, xz = dx, dy, dz
+        yx, yy, yz = ny
+        zx, zy, zz = nz
+    return pitch, yaw, bending
+
+
+def inverse_kinematics(points):
+    """
+    Return (base_displacement, pitch (n,), yaw (n,)) of joint points ((n+1) x 3, m).
+
+    The inverse of `forward_kinematics`: the link lengths are the distances between
+    consecutive points, a_1 must lie on the feed axis (ValueError if it is more than 1e-9 m
+    off), and base_displacement = a_1.x + total length.
+    """
+    array = _as_chain_points(points)
+    if abs(array[0, 1]) > 1e-9 or abs(array[0, 2]) > 1e-9:
+        raise ValueError(f'inverse_kinematics: a_1 {array[0]} is not on the feed axis (+x)')
+    lengths = np.linalg.norm(np.diff(array, axis=0), axis=1)
+    if np.any(lengths <= 0.0):
+        raise ValueError('inverse_kinematics: two consecutive joint points coincide')
+    pitch, yaw, _ = chain_angles(array.tolist())
+    return float(array[0, 0] + lengths.sum()), np.array(pitch), np.array(yaw)
+
+
+def bending_angles(points):
+    """
+    Return the bending angle of every joint (n,), rad, of joint points ((n+1) x 3).
+
+    Joint 1's angle is that of link 1 against the feed axis (+x); joint i's is the angle
+    between links i-1 and i (eq 12 of the paper), computed with atan2 for accuracy near 0.
+    """
+    array = _as_chain_points(points)
+    links = np.diff(array, axis=0)
+    previous = np.vstack([[1.0, 0.0, 0.0], links[:-1]])
+    cross = np.linalg.norm(np.cross(previous, links), axis=1)
+    dot = np.einsum('ij,ij->i', previous, links)
+    return np.arctan2(cross, dot)

@@ -1,0 +1,800 @@
+"""
+Iterative path following with joint limits (the paper's section 3), step by step.
+
+Each step the base advances by a feed increment; then, from the base outward, every next
+joint point is the first point of the path at the link's length from the previous one
+(`find_next_joint`: the triangle solution of section 3.2 or the proportional approximation of
+3.3). With joint limits, a joint whose bending angle exceeds its limit Phi_m is repaired by
+`reposition_pair` (section 3.4): the far point goes back onto the path at the chord that gives
+exactly the setting angle Phi = Phi_m - delta, the joint itself to the apex of that triangle,
+on the side of its old position (eq 17's cross product taken in the order that keeps the apex
+on the path's side; the printed order zig-zags the body). Repositioning disturbs the joint
+before, so passes are repeated (section 3.5) on a path made of the current joint points and
+the target points beyond the tip, until every angle is within its limit.
+
+What the paper leaves open, and how it is handled here:
+    * The working path is the feed axis (the -x side, longer than the body) followed by the
+      user's path from the origin, and beyond its end a straight continuation of its last
+      segment (so a trial step past the end is well defined; the tip never stays there).
+    * Joint 1 sits at a_1, fixed on the base, and bends against the feed axis. It cannot be
+      repositioned like the others; when it exceeds its limit, a_2 is turned onto the cone
+      of the setting angle about +x, in the plane of +x and the found a_2 (`clamp_first`).
+    * Passes are bounded (`max_iterations`). If the passes do not converge, or the path gives
+      no point at a link's length (a path too tight to follow), the body is rebuilt from the
+      base outward with every link turned towards the path but clamped onto its joint's cone
+      (so it is within the limits by construction) and the arrangement says
+      `converged=False`; its deviations say how far off the path it had to go.
+    * Work per step is local: every search starts at the joint's previous position (found by
+      arc length, O(log N)) and walks a few points; it grows with the number of sections,
+      not with the number of target points. The deviations against the reference path are
+      measured when first read (same values, but a step costs only the arrangement).
+    * The tip stops at the end of the path or when the base reaches its feed stroke
+      (whichever comes first); at the end, the last increment is shortened so that the tip
+      lands on the path's end. Retracting (negative increments) retraces the path and stops
+      at the entry point, the straight body with its tip at the origin.
+"""
+
+from bisect import bisect_right
+from dataclasses import dataclass, fields
+import math
+
+import numpy as np
+
+from snake_path_follower.core.kinematics import chain_angles
+from snake_path_follower.core.model import SnakeModel
+from snake_path_follower.core.path import PathError, TargetPath
+
+INTERPOLATIONS = ('triangle', 'proportional')
+DEFAULT_MAX_ITERATIONS = 100
+# A joint counts as over its limit only above limit - LIMIT_MARGIN (rad), so the angles of an
+# accepted arrangement are strictly within the limits despite rounding.
+LIMIT_MARGIN = 1e-9
+# Samples per link for the body deviation (the chord's largest distance from a circular
+# arc is at its middle, which is sampled since the count is even).
+SAMPLES_PER_LINK = 16
+# The tip lands on the path's end to this arc length (m).
+END_TOLERANCE = 1e-10
+_END_SEARCH_STEPS = 60
+
+
+@dataclass(frozen=True)
+class Arrangement:
+    """
+    One arrangement of the manipulator (SI units; angles in rad).
+
+    Fields:
+        base_displacement: feed travel of the base from its start, m (a_1.x = d - length).
+        points: joint points a_1..a_(n+1) ((n+1) x 3, m); the last is the tip.
+        pitch: (n,) pitch of every universal joint (kinematics.py's convention).
+        yaw: (n,) yaw of every universal joint.
+        bending: (n,) bending angle of every joint (joint 1 against the feed axis).
+        iterations: passes over the chain this step took (1 without any repositioning).
+        converged: every joint within its limit by the paper's method (False: the fallback
+            had to clamp the body onto the limits; the deviations say how far off it is).
+        tip_deviation: distance of the tip from the reference path, m.
+        body_deviation: largest distance of any body point (sampled along the links) from
+            the reference path, m.
+        tip_arc_length: arc length of the tip along the path from its start, m.
+    """
+
+    base_displacement: float
+    points: np.ndarray
+    pitch: np.ndarray
+    yaw: np.ndarray
+    bending: np.ndarray
+    iterations: int
+    converged: bool
+    tip_deviation: float
+    body_deviation: float
+    tip_arc_length: float
+
+
+_DEFERRED = ('tip_deviation', 'body_deviation')
+
+
+class _MeasuredOnRead(Arrangement):
+    """
+    An Arrangement whose deviations are measured the first time one is read.
+
+    Measuring the body against a dense reference costs more than computing the arrangement,
+    and many callers (a benchmark, a trial step) never read it. The values are the same as if
+    measured eagerly; copying or pickling gives a plain Arrangement.
+    """
+
+    def __getattr__(self, name):
+        """Measure the deviations on first access."""
+        if name in _DEFERRED:
+            measure = self.__dict__.get('_measure')
+            if measure is not None:
+                tip, body = measure(self.points, self.__dict__['_hints'])
+                object.__setattr__(self, 'tip_deviation', tip)
+                object.__setattr__(self, 'body_deviation', body)
+                del self.__dict__['_measure']
+                return tip if name == 'tip_deviation' else body
+        raise AttributeError(name)
+
+    def __reduce__(self):
+        """Pickle and copy as a plain Arrangement (measured)."""
+        return (Arrangement, tuple(getattr(self, f.name) for f in fields(Arrangement)))
+
+
+def _deferred_arrangement(measure, hints, **values):
+    arrangement = _MeasuredOnRead(tip_deviation=0.0, body_deviation=0.0, **values)
+    for name in _DEFERRED:
+        object.__delattr__(arrangement, name)
+    arrangement.__dict__['_measure'] = measure
+    arrangement.__dict__['_hints'] = hints
+    return arrangement
+
+
+class _Failed(Exception):
+    """No path point at a link's length: the path is too tight (or ends) there."""
+
+
+class _Walker:
+    """
+    The search for joint points along a polyline: the base working path or G_a.
+
+    G_a (section 3.5) is the current joint points followed by the base path's vertices from
+    index q on; it is addressed without copying: vertex k < m is joint point k, vertex k >= m
+    is base vertex k - m + q.
+    """
+
+    def __init__(self, xs, ys, zs, proportional, scan_limit):
+        self.xs, self.ys, self.zs = xs, ys, zs
+        self.last = len(xs) - 1
+        self.proportional = proportional
+        self.scan_limit = scan_limit
+        self.visits = 0
+        self.use_base()
+
+    def use_base(self):
+        """Search the base working path."""
+        self.prefix = ()
+        self.m = 0
+        self.offset = 0
+
+    def use_prefix(self, points, q):
+        """Search G_a: `points` (the current joint points), then base vertices from `q`."""
+        self.prefix = points
+        self.m = len(points)
+        self.offset = self.m - q
+
+    def to_base(self, k):
+        """Return the base index of view vertex `k` (None for a joint point of G_a)."""
+        return k - self.offset if k >= self.m else None
+
+    def find_next_joint(self, a, length, own_k, hint_k):
+        """
+        Return (point, k): the first path point beyond `a` at distance `length`.
+
+        `own_k` is the segment (start vertex, view index) on or next to which `a` lies: the
+        polyline searched is `a`, vertex own_k + 1, own_k + 2, ... `hint_k` is where the
+        crossing was last time: the walk starts there (stepping back while the vertex is
+        outside the sphere) instead of at `a`, so it visits only a few vertices. The point is
+        on segment (k, k + 1), or on the segment from `a` to vertex k + 1 when k == own_k.
+        Raises _Failed if no vertex within `scan_limit` vertices is far enough.
+        """
+        xs, ys, zs, prefix, m, offset = (self.xs, self.ys, self.zs, self.prefix, self.m,
+                                         self.offset)
+        last = self.last + offset
+        ax, ay, az = a
+        r2 = length * length
+        first = own_k + 1
+        k = hint_k - 1 if hint_k - 1 > first else first
+        if k > last:
+            k = last if last > first else first
+        visits = 0
+        # Step back while the start vertex is outside the sphere.
+        while k > first:
+            if k < m:
+                vx, vy, vz = prefix[k]
+            else:
+                j = k - offset
+                vx, vy, vz = xs[j], ys[j], zs[j]
+            dx, dy, dz = vx - ax, vy - ay, vz - az
+            visits += 1
+            if dx * dx + dy * dy + dz * dz < r2:
+                break
+            k -= 1
+        # Walk forward to the first vertex outside the sphere.
+        stop = k + self.scan_limit
+        if stop > last:
+            stop = last
+        px, py, pz = ax, ay, az
+        pd2 = 0.0
+        if k > first:
+            if k - 1 < m:
+                px, py, pz = prefix[k - 1]
+            else:
+                j = k - 1 - offset
+                px, py, pz = xs[j], ys[j], zs[j]
+            dx, dy, dz = px - ax, py - ay, pz - az
+            pd2 = dx * dx + dy * dy + dz * dz
+            if pd2 >= r2:
+                # Cannot happen after stepping back, but never interpolate outside-outside.
+                px, py, pz, pd2 = ax, ay, az, 0.0
+        while True:
+            if k > stop:
+                self.visits += visits
+                raise _Failed()
+            if k < m:
+                qx, qy, qz = prefix[k]
+            else:
+                j = k - offset
+                qx, qy, qz = xs[j], ys[j], zs[j]
+            dx, dy, dz = qx - ax, qy - ay, qz - az
+            qd2 = dx * dx + dy * dy + dz * dz
+            visits += 1
+            if qd2 >= r2:
+                break
+            px, py, pz, pd2 = qx, qy, qz, qd2
+            k += 1
+        self.visits += visits
+        if self.proportional and pd2 > 1e-18 * r2:
+            point = _proportional(ax, ay, az, px, py, pz, pd2, qx, qy, qz, qd2, length)
+        else:
+            point = _triangle(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2)
+        return point, k - 1
+
+
+def _triangle(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2):
+    """
+    Return the point of segment p-q at distance sqrt(r2) from a (eqs 1-4).
+
+    p is inside the sphere, q outside: in triangle a-q-p, |a_n q| = p_(m+1) cos(phi) -
+    sqrt(p_(m+1)^2 cos^2(phi) - p_(m+1)^2 + L^2) (eq 3), the root nearest q.
+    """
+    ex, ey, ez = px - qx, py - qy, pz - qz
+    g = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if g == 0.0:
+        return (qx, qy, qz)
+    ex, ey, ez = ex / g, ey / g, ez / g
+    # p_(m+1) cos(phi) = (a - q) . e
+    c = (ax - qx) * ex + (ay - qy) * ey + (az - qz) * ez
+    disc = c * c - qd2 + r2
+    t = c - math.sqrt(disc) if disc > 0.0 else c
+    if t < 0.0:
+        t = 0.0
+    elif t > g:
+        t = g
+    return (qx + t * ex, qy + t * ey, qz + t * ez)
+
+
+def _proportional(ax, ay, az, px, py, pz, pd2, qx, qy, qz, qd2, length):
+    """
+    Return the joint point on p-q by proportional approximation (eqs 5-11).
+
+    B = a + (p_m / p_(m+1)) (q - a) (eqs 5-6), A = p + lambda_2 (B - p) with lambda_2 =
+    (L - p_m) / (p_(m+1) - p_m) (eqs 7-8). A stands for the point of the arc of radius p_m
+    about a on the line a-a_n, so a_n = a + L (A - a) / |A - a| (eqs 9-10 with |aA| taken
+    as measured, which keeps the link exactly L long).
+    """
+    pm = math.sqrt(pd2)
+    pm1 = math.sqrt(qd2)
+    lam1 = pm / pm1
+    bx, by, bz = ax + lam1 * (qx - ax), ay + lam1 * (qy - ay), az + lam1 * (qz - az)
+    lam2 = (length - pm) / (pm1 - pm)
+    dx = px + lam2 * (bx - px) - ax
+    dy = py + lam2 * (by - py) - ay
+    dz = pz + lam2 * (bz - pz) - az
+    scale = length / math.sqrt(dx * dx + dy * dy + dz * dz)
+    return (ax + scale * dx, ay + scale * dy, az + scale * dz)
+
+
+def reposition_pair(walker, a0, k0, a1, hint_k, l1, l2, cos_phi, sin_phi):
+    """
+    Return (a1', a2', k2): joints a_n, a_(n+1) moved so joint n bends by exactly Phi.
+
+    `a0` (= a_(n-1), with segment `k0`) stays. a2' is the path point at the chord
+    c = sqrt(l1^2 + l2^2 + 2 l1 l2 cos Phi) from a0 (eq 13); a1' is the apex of the triangle
+    a0-a1'-a2' (eqs 14-18) in the plane of a0, a1, a2', on a1's side of the chord a0-a2'.
+    """
+    chord = math.sqrt(l1 * l1 + l2 * l2 + 2.0 * l1 * l2 * cos_phi)
+    (bx, by, bz), k2 = walker.find_next_joint(a0, chord, k0, hint_k)
+    ax, ay, az = a0
+    wx, wy, wz = bx - ax, by - ay, bz - az
+    sin_beta = sin_phi * l2 / chord
+    cos_beta = math.sqrt(max(0.0, 1.0 - sin_beta * sin_beta))
+    lam = l1 * cos_beta / chord
+    # Perpendicular from the chord towards the old joint: v - (v.w / w.w) w, i.e.
+    # (w x v) x w up to a positive factor (the sign eq 17 needs).
+    vx, vy, vz = a1[0] - ax, a1[1] - ay, a1[2] - az
+    f = (vx * wx + vy * wy + vz * wz) / (chord * chord)
+    kx, ky, kz = vx - f * wx, vy - f * wy, vz - f * wz
+    norm = math.sqrt(kx * kx + ky * ky + kz * kz)
+    if norm < 1e-12 * l1:
+        # The old joint is on the chord (a straight pair): any side is as good; take one
+        # perpendicular to the chord.
+        kx, ky, kz = (-wy, wx, 0.0) if abs(wz) < 0.9 * chord else (0.0, -wz, wy)
+        norm = math.sqrt(kx * kx + ky * ky + kz * kz)
+    h = l1 * sin_beta / norm
+    apex = (ax + lam * wx + h * kx, ay + lam * wy + h * ky, az + lam * wz + h * kz)
+    return apex, (bx, by, bz), k2
+
+
+def clamp_first(a1, a2, length, cos_phi, sin_phi):
+    """Return a2 turned onto the cone of half-angle Phi about +x at a1 (joint 1's limit)."""
+    dy, dz = a2[1] - a1[1], a2[2] - a1[2]
+    side = math.hypot(dy, dz)
+    if side < 1e-15:
+        dy, dz, side = 1.0, 0.0, 1.0
+    r = length * sin_phi / side
+    return (a1[0] + length * cos_phi, a1[1] + r * dy, a1[2] + r * dz)
+
+
+def _clamp_direction(px, py, pz, ux, uy, uz, cos_limit, cos_phi, sin_phi):
+    """Return unit direction u turned onto the cone (Phi) about unit p if it is outside."""
+    c = px * ux + py * uy + pz * uz
+    if c >= cos_limit:
+        return ux, uy, uz
+    wx, wy, wz = ux - c * px, uy - c * py, uz - c * pz
+    w = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if w < 1e-15:
+        # u is opposite to p: bend in any plane.
+        wx, wy, wz = (-py, px, 0.0) if abs(pz) < 0.9 else (0.0, -pz, py)
+        w = math.sqrt(wx * wx + wy * wy + wz * wz)
+    return (cos_phi * px + sin_phi * wx / w, cos_phi * py + sin_phi * wy / w,
+            cos_phi * pz + sin_phi * wz / w)
+
+
+class _Solution:
+    """One computed arrangement, in plain Python (accepted or a trial)."""
+
+    __slots__ = ('d', 'points', 'iterations', 'converged', 'tip_arc', 'arcs', 'own')
+
+    def __init__(self, d, points, iterations, converged, tip_arc, arcs, own):
+        self.d = d
+        self.points = points
+        self.iterations = iterations
+        self.converged = converged
+        self.tip_arc = tip_arc  # along the working path
+        self.arcs = arcs  # pass-1 arc of every joint point: next step's search hints
+        self.own = own
+
+
+class PathFollower:
+    """
+    Step a snake manipulator along a target path (the paper's method, bounded).
+
+    The arguments:
+        model: the SnakeModel.
+        path: the TargetPath, starting at the origin (the entry point).
+        interpolation: 'triangle' (section 3.2) or 'proportional' (3.3).
+        use_joint_limits: reposition and iterate (3.4, 3.5); False: the plain method.
+        tolerance: delta, rad: joints are repositioned to Phi_m - delta.
+        max_iterations: most passes over the chain per step.
+        reference: the path the deviations are measured against (default: `path`), e.g. a
+            dense ideal curve; it must start at the origin as `path` does.
+    """
+
+    def __init__(self, model, path, *, interpolation='triangle', use_joint_limits=True,
+                 tolerance=math.radians(0.01), max_iterations=DEFAULT_MAX_ITERATIONS,
+                 reference=None):
+        """Set up the working path and put the straight body at the start."""
+        if not isinstance(model, SnakeModel):
+            raise TypeError('model must be a SnakeModel')
+        if interpolation not in INTERPOLATIONS:
+            raise ValueError(f'interpolation must be one of {INTERPOLATIONS}, got '
+                             f'{interpolation!r}')
+        tolerance = float(tolerance)
+        if not (0.0 < tolerance < float(np.min(model.joint_limits))):
+            raise ValueError(f'tolerance must be in (0, smallest joint limit), got {tolerance}')
+        if int(max_iterations) < 1:
+            raise ValueError('max_iterations must be at least 1')
+        self.model = model
+        self.interpolation = interpolation
+        self.use_joint_limits = bool(use_joint_limits)
+        self.tolerance = tolerance
+        self.max_iterations = int(max_iterations)
+        self._lengths = [float(x) for x in model.link_lengths]
+        limits = [float(x) for x in model.joint_limits]
+        self._cos_check = [math.cos(x - LIMIT_MARGIN) for x in limits]
+        self._cos_phi = [math.cos(x - tolerance) for x in limits]
+        self._sin_phi = [math.sin(x - tolerance) for x in limits]
+        self._max_d = min(model.feed_stroke, model.total_length)
+        self._reference_given = reference
+        self.visits = 0
+        self._set_path(path, reference)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+
+    def _set_path(self, path, reference):
+        if not isinstance(path, TargetPath):
+            path = TargetPath(path)
+        if np.linalg.norm(path.points[0]) > 1e-9:
+            raise PathError(f'path must start at the entry point (the origin), starts at '
+                            f'{path.points[0]}')
+        if reference is not None and not isinstance(reference, TargetPath):
+            reference = TargetPath(reference)
+        if reference is not None and np.linalg.norm(reference.points[0]) > 1e-6:
+            raise PathError('reference must start at the entry point (the origin)')
+        total = self.model.total_length
+        spacing = float(np.median(path.segment_lengths))
+        spacing = min(spacing, min(self._lengths) / 10.0)
+        # Feed axis behind the origin, uniform, longer than the body (a_1 >= -total).
+        behind = int(math.ceil(total / spacing)) + 4
+        axis = np.zeros((behind, 3))
+        axis[:, 0] = -spacing * np.arange(behind, 0, -1)
+        # Beyond the end: the last segment continued, long enough for a whole body.
+        direction = path.directions[-1]
+        ahead = int(math.ceil(total / spacing)) + 4
+        extension = path.points[-1] + spacing * np.arange(1, ahead + 1)[:, None] * direction
+        work = np.vstack([axis, path.points, extension])
+        self._xs, self._ys, self._zs = (work[:, i].tolist() for i in range(3))
+        steps = np.linalg.norm(np.diff(work, axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(steps)])
+        self._arc = arc.tolist()
+        self._origin = behind
+        self._origin_arc = self._arc[behind]
+        self._end_arc = self._arc[behind + len(path) - 1]
+        self._axis_start = float(work[0, 0])
+        self._axis_spacing = spacing
+        min_step = float(steps.min())
+        # A link's point lies within a few link lengths of arc: beyond that the path is
+        # too tight (or folds back), and the search gives up instead of walking on.
+        self._scan_limit = int(4.0 * max(self._lengths) / min_step) + 16
+        self._walker = _Walker(self._xs, self._ys, self._zs,
+                               self.interpolation == 'proportional', self._scan_limit)
+        self.path = path
+        self.reference = reference if reference is not None else path
+        ref_axis = np.array([[-(total + 1.0), 0.0, 0.0]])
+        self._reference_work = TargetPath(np.vstack([ref_axis, self.reference.points]))
+        self._reference_offset = total + 1.0
+
+    def reset(self):
+        """Put the straight body back at the start (base displacement 0)."""
+        n = len(self._lengths)
+        arcs = [self._origin_arc - self.model.total_length + sum(self._lengths[:i])
+                for i in range(n + 1)]
+        self._state = _Solution(0.0, None, 0, True, self._origin_arc, arcs, None)
+        self._state = self._solve(0.0, self._state)
+        self.done = False
+        self.stop_reason = ''
+        self.arrangement = self._arrangement(self._state)
+
+    def replace_path(self, path):
+        """
+        Follow `path` from now on; it must contain the traversed part (TargetPath.splice).
+
+        The body stays where it is and the arc lengths carry over (the traversed part is the
+        same); the deviations are measured against the new path from now on. PathError if
+        the tip is more than 1 mm farther from the new path than from the old one.
+        """
+        if not isinstance(path, TargetPath):
+            path = TargetPath(path)
+        state = self._state
+        tip = state.points[-1]
+        tip_arc = state.tip_arc - self._origin_arc
+        if tip_arc > 0.0:
+            new = path.nearest(tip, hint=tip_arc)[1]
+            old = self.path.nearest(tip, hint=tip_arc)[1]
+            if new > old + 1e-3:
+                raise PathError(f'replace_path: the new path passes {new:.4f} m from the tip '
+                                f'(the old one {old:.4f} m); it must contain the traversed '
+                                f'part (see TargetPath.splice)')
+        relative = [s - self._origin_arc for s in state.arcs]
+        self._set_path(path, None)
+        self._state = _Solution(state.d, state.points, state.iterations, state.converged,
+                                tip_arc + self._origin_arc,
+                                [s + self._origin_arc for s in relative], state.own)
+        if self.stop_reason == 'end of path':
+            self.done = False
+            self.stop_reason = ''
+        self.arrangement = self._arrangement(self._state)
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self, feed_increment):
+        """
+        Advance the base by `feed_increment` (m; negative retracts) and return the result.
+
+        The base stays within [0, feed stroke]; the tip stops at the end of the path, where
+        the increment is shortened so that the tip lands on it. `done` and `stop_reason` say
+        when a step was cut short ('end of path', 'feed stroke' or 'entry point'); a step in
+        the other direction clears them.
+        """
+        increment = float(feed_increment)
+        if not math.isfinite(increment):
+            raise ValueError(f'feed_increment must be finite, got {feed_increment}')
+        start = self._state
+        target = start.d + increment
+        reason = ''
+        if increment > 0.0 and target >= self._max_d:
+            target, reason = self._max_d, 'feed stroke'
+        elif increment < 0.0 and target <= 0.0:
+            target, reason = 0.0, 'entry point'
+        solution = self._solve(target, start)
+        if increment > 0.0 and solution.tip_arc > self._end_arc + END_TOLERANCE:
+            solution = self._land_at_end(start, solution)
+            reason = 'end of path'
+        self._state = solution
+        self.done = bool(reason)
+        self.stop_reason = reason
+        self.arrangement = self._arrangement(solution)
+        return self.arrangement
+
+    def arrangement_at(self, base_displacement):
+        """
+        Return the arrangement for the base at `base_displacement` without moving there.
+
+        The searches start from the current arrangement, so the displacement should be near
+        the current one (it is what one step computes, for timing the method alone).
+        """
+        return self._arrangement(self._solve(float(base_displacement), self._state))
+
+    def _land_at_end(self, start, beyond):
+        """Return the solution between `start` and `beyond` whose tip is at the path's end."""
+        end = self._end_arc
+        lo, f_lo = start, start.tip_arc - end
+        if f_lo > END_TOLERANCE:
+            lo = self._solve(0.0, start)
+            f_lo = lo.tip_arc - end
+        if f_lo >= -END_TOLERANCE:
+            return lo
+        hi, f_hi = beyond, beyond.tip_arc - end
+        side = 0
+        best = hi
+        for _ in range(_END_SEARCH_STEPS):
+            # Illinois regula falsi: bracketed, superlinear on the smooth parts.
+            d = (lo.d * f_hi - hi.d * f_lo) / (f_hi - f_lo)
+            if not lo.d < d < hi.d:
+                d = 0.5 * (lo.d + hi.d)
+            trial = self._solve(d, start)
+            f = trial.tip_arc - end
+            if f > 0.0:
+                hi, f_hi, best = trial, f, trial
+                if side == 1:
+                    f_lo *= 0.5
+                side = 1
+            else:
+                lo, f_lo = trial, f
+                if side == -1:
+                    f_hi *= 0.5
+                side = -1
+            if abs(f) <= END_TOLERANCE or hi.d - lo.d < 1e-14:
+                return trial if f <= END_TOLERANCE else best
+        return lo
+
+    # ------------------------------------------------------------------ the method
+
+    def _base_point(self, d):
+        x = d - self.model.total_length
+        k = int((x - self._axis_start) / self._axis_spacing)
+        k = min(max(k, 0), self._origin - 1)
+        return (x, 0.0, 0.0), k
+
+    def _hint_index(self, arc):
+        return bisect_right(self._arc, arc) - 1
+
+    def _solve(self, d, previous):
+        """Return the _Solution for the base at `d`, searching from `previous`."""
+        lengths = self._lengths
+        n = len(lengths)
+        walker = self._walker
+        walker.use_base()
+        a1, k1 = self._base_point(d)
+        shift = d - previous.d
+        arc_list = self._arc
+        hints = [bisect_right(arc_list, s + shift) - 1 for s in previous.arcs]
+        points = [a1] + [None] * n
+        own = [k1] + [0] * n
+        arcs = [0.0] * (n + 1)
+        arcs[0] = arc_list[0] + (a1[0] - self._axis_start)
+        visits_before = walker.visits
+        try:
+            if not self.use_joint_limits:
+                tip_k = self._plain_pass(points, own, arcs, hints)
+                iterations, converged = 1, True
+            else:
+                iterations, converged, tip_k = self._iterate(points, own, arcs, hints)
+        except _Failed:
+            walker.use_base()
+            own[0] = k1
+            tip_k = self._clamped_follow(points, own, hints)
+            iterations, converged = self.max_iterations, False
+        walker.use_base()
+        self.visits += walker.visits - visits_before
+        tip_arc = self._arc_of(points[n], tip_k)
+        return _Solution(d, points, iterations, converged, tip_arc, arcs, own)
+
+    def _arc_on(self, point, k, own_k):
+        """Return the arc length of `point`, found on base segment k (cheap, no search)."""
+        xs, ys, zs = self._xs, self._ys, self._zs
+        if k > own_k:
+            # On the path segment (k, k + 1): measured from vertex k.
+            return self._arc[k] + math.sqrt((point[0] - xs[k]) ** 2 + (point[1] - ys[k]) ** 2
+                                            + (point[2] - zs[k]) ** 2)
+        # On the piece from the previous joint to vertex k + 1: measured back from k + 1.
+        j = k + 1
+        return self._arc[j] - math.sqrt((point[0] - xs[j]) ** 2 + (point[1] - ys[j]) ** 2
+                                        + (point[2] - zs[j]) ** 2)
+
+    def _arc_of(self, point, k):
+        """Return the arc length (working path) of the path point nearest `point`, near k."""
+        xs, ys, zs, arc = self._xs, self._ys, self._zs, self._arc
+        last = len(xs) - 2
+        best, best_arc = math.inf, arc[min(max(k, 0), last)]
+        lo, hi = max(k - 1, 0), min(k + 2, last)
+        px, py, pz = point
+        for j in range(lo, hi + 1):
+            sx, sy, sz = xs[j], ys[j], zs[j]
+            ex, ey, ez = xs[j + 1] - sx, ys[j + 1] - sy, zs[j + 1] - sz
+            g2 = ex * ex + ey * ey + ez * ez
+            t = ((px - sx) * ex + (py - sy) * ey + (pz - sz) * ez) / g2
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            dx, dy, dz = sx + t * ex - px, sy + t * ey - py, sz + t * ez - pz
+            dist = dx * dx + dy * dy + dz * dz
+            if dist < best:
+                best, best_arc = dist, arc[j] + t * math.sqrt(g2)
+        return best_arc
+
+    def _plain_pass(self, points, own, arcs, hints):
+        """Find every joint point on the path, base outward (no limits); return tip's k."""
+        find = self._walker.find_next_joint
+        arc_on = self._arc_on
+        lengths = self._lengths
+        for i in range(len(lengths)):
+            point, k = find(points[i], lengths[i], own[i], hints[i + 1])
+            points[i + 1] = point
+            arcs[i + 1] = arc_on(point, k, own[i])
+            own[i + 1] = k
+        return own[-1]
+
+    def _iterate(self, points, own, arcs, hints):
+        """
+        Run the passes of sections 3.4-3.5 in place; return (passes, converged, tip's k).
+
+        Pass 1 runs on the base path. Each further pass runs on G_a (the current joint points,
+        then the base path beyond the tip) and starts at the first joint over its limit:
+        before it, a pass on G_a would find every joint point where it already is.
+        """
+        walker = self._walker
+        find = walker.find_next_joint
+        arc_on = self._arc_on
+        lengths = self._lengths
+        cos_check, cos_phi, sin_phi = self._cos_check, self._cos_phi, self._sin_phi
+        n = len(lengths)
+        start = 0
+        passes = 0
+        q = 0
+        while True:
+            passes += 1
+            first_pass = passes == 1
+            for i in range(start, n):
+                if first_pass:
+                    point, k = find(points[i], lengths[i], own[i], hints[i + 1])
+                    arcs[i + 1] = arc_on(point, k, own[i])
+                    points[i + 1] = point
+                    own[i + 1] = k
+                elif i > start:
+                    # On G_a the old point i + 1 is vertex i + 1: start the walk there.
+                    points[i + 1], own[i + 1] = find(points[i], lengths[i], own[i], i + 2)
+                # Joint i (at points[i]) between link i - 1 (the feed axis for i = 0) and i.
+                a, b = points[i], points[i + 1]
+                if i == 0:
+                    if b[0] - a[0] < lengths[0] * cos_check[0]:
+                        points[1] = clamp_first(a, b, lengths[0], cos_phi[0], sin_phi[0])
+                    continue
+                z = points[i - 1]
+                dot = ((a[0] - z[0]) * (b[0] - a[0]) + (a[1] - z[1]) * (b[1] - a[1])
+                       + (a[2] - z[2]) * (b[2] - a[2]))
+                if dot < lengths[i - 1] * lengths[i] * cos_check[i]:
+                    apex, far, k2 = reposition_pair(
+                        walker, z, own[i - 1], a, own[i + 1] + 1, lengths[i - 1], lengths[i],
+                        cos_phi[i], sin_phi[i])
+                    points[i] = apex
+                    points[i + 1] = far
+                    own[i] = own[i - 1]
+                    own[i + 1] = k2
+                    if first_pass:
+                        arcs[i + 1] = arc_on(far, k2, own[i - 1])
+            # Where the tip is on the base path: G_a continues beyond it.
+            tip_k = walker.to_base(own[n])
+            if tip_k is not None:
+                q = tip_k + 1
+            else:
+                tip_k = q - 1
+            violated = self._first_violation(points)
+            if violated < 0:
+                return passes, True, tip_k
+            if passes >= self.max_iterations:
+                self._clamp_in_place(points)
+                return passes, False, tip_k
+            walker.use_prefix(list(points), q)
+            for j in range(n + 1):
+                own[j] = j
+            start = violated
+
+    def _first_violation(self, points):
+        """Return the first joint over its limit (-1: none)."""
+        lengths, cos_check = self._lengths, self._cos_check
+        a, b = points[0], points[1]
+        if b[0] - a[0] < lengths[0] * cos_check[0]:
+            return 0
+        for i in range(1, len(lengths)):
+            z, a, b = a, b, points[i + 1]
+            dot = ((a[0] - z[0]) * (b[0] - a[0]) + (a[1] - z[1]) * (b[1] - a[1])
+                   + (a[2] - z[2]) * (b[2] - a[2]))
+            if dot < lengths[i - 1] * lengths[i] * cos_check[i]:
+                return i
+        return -1
+
+    def _clamp_in_place(self, points):
+        """
+        Turn every link onto its joint's cone, base outward, keeping the others' headings.
+
+        Rebuilds the points by forward kinematics from the clamped directions, so the body
+        is within the limits whatever it was.
+        """
+        lengths, cos_check, cos_phi, sin_phi = (self._lengths, self._cos_check, self._cos_phi,
+                                                self._sin_phi)
+        px, py, pz = 1.0, 0.0, 0.0
+        old = list(points)
+        x, y, z = old[0]
+        for i, length in enumerate(lengths):
+            ox, oy, oz = old[i]
+            qx, qy, qz = old[i + 1]
+            ux, uy, uz = qx - ox, qy - oy, qz - oz
+            norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+            ux, uy, uz = _clamp_direction(px, py, pz, ux / norm, uy / norm, uz / norm,
+                                          cos_check[i], cos_phi[i], sin_phi[i])
+            x, y, z = x + length * ux, y + length * uy, z + length * uz
+            points[i + 1] = (x, y, z)
+            px, py, pz = ux, uy, uz
+
+    def _clamped_follow(self, points, own, hints):
+        """Rebuild the body base outward: each link towards the path, clamped to its cone."""
+        find = self._walker.find_next_joint
+        lengths, cos_check, cos_phi, sin_phi = (self._lengths, self._cos_check, self._cos_phi,
+                                                self._sin_phi)
+        px, py, pz = 1.0, 0.0, 0.0
+        for i, length in enumerate(lengths):
+            x, y, z = points[i]
+            try:
+                (tx, ty, tz), k = find(points[i], length, own[i], hints[i + 1])
+                ux, uy, uz = tx - x, ty - y, tz - z
+                norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+                ux, uy, uz = ux / norm, uy / norm, uz / norm
+            except _Failed:
+                # Nothing of the path at this distance: carry straight on.
+                ux, uy, uz, k = px, py, pz, own[i]
+            ux, uy, uz = _clamp_direction(px, py, pz, ux, uy, uz, cos_check[i], cos_phi[i],
+                                          sin_phi[i])
+            points[i + 1] = (x + length * ux, y + length * uy, z + length * uz)
+            own[i + 1] = k
+            px, py, pz = ux, uy, uz
+        return own[-1]
+
+    # ------------------------------------------------------------------ output
+
+    def _arrangement(self, solution):
+        points = solution.points
+        pitch, yaw, bending = chain_angles(points)
+        hints = [s - self._origin_arc + self._reference_offset for s in solution.arcs]
+        hints[-1] = solution.tip_arc - self._origin_arc + self._reference_offset
+        return _deferred_arrangement(
+            self._measure, hints,
+            base_displacement=solution.d,
+            points=np.array(points),
+            pitch=np.array(pitch),
+            yaw=np.array(yaw),
+            bending=np.array(bending),
+            iterations=solution.iterations,
+            converged=solution.converged,
+            tip_arc_length=solution.tip_arc - self._origin_arc)
+
+    def _measure(self, points, hints):
+        """Return (tip, body) deviation of joint points from the reference path (m)."""
+        points = np.asarray(points)
+        hints = np.asarray(hints)
+        t = np.arange(SAMPLES_PER_LINK) / SAMPLES_PER_LINK
+        starts = points[:-1]
+        links = np.diff(points, axis=0)
+        samples = (starts[:, None, :] + t[None, :, None] * links[:, None, :]).reshape(-1, 3)
+        sample_hints = (hints[:-1, None] + t[None, :] * np.diff(hints)[:, None]).reshape(-1)
+        samples = np.vstack([samples, points[-1:]])
+        sample_hints = np.concatenate([sample_hints, hints[-1:]])
+        distances, _ = self._reference_work.distances_near(samples, sample_hints)
+        return float(distances[-1]), float(distances.max())
