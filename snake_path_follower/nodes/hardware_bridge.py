@@ -1,0 +1,321 @@
+"""
+Hardware bridge: planner commands -> CiA 402 cable and feed drives over CANopen, and back.
+
+A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side has no ROS):
+    subscribes  joint_commands (JointState joint_<i>_pitch/_yaw), feed_command (JointState feed)
+    publishes   joint_states (JointState: measured joints from the encoders, feed from its drive,
+                with velocities) every `joint_states_period` (50 ms);
+                diagnostics (DiagnosticArray): `hardware_bridge: bridge`, then one status per
+                drive and encoder (ok / stale / fault), at once on every change and every
+                `diagnostics_period`
+    services    ~/enable (std_srvs/SetBool), ~/quick_stop (std_srvs/Trigger),
+                ~/zero (std_srvs/Trigger: the current pose is the straight pose)
+Parameters: `hardware.bus_config.DEFAULTS` (one ROS parameter per entry, read-only) plus
+`joint_states_period`, `diagnostics_period`; defaults in config/hardware_bridge.yaml (the
+robot: socketcan, can0, 1 Mbit/s), config/mock.yaml simulates the robot on a virtual bus.
+"""
+
+import threading
+import time
+
+import can
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from snake_path_follower.hardware.bus_config import BusConfig, ConfigError, DEFAULTS
+from snake_path_follower.hardware.drive_master import DriveMaster
+from snake_path_follower.hardware.mock_robot import MockRobot
+from snake_path_follower.hardware.setpoints import (
+    CommandError, parse_command, SetpointGenerator)
+from std_srvs.srv import SetBool, Trigger
+
+NODE_NAME = 'hardware_bridge'
+
+
+class _Log:
+    """%-style logging calls of the CAN side, onto an rclpy logger."""
+
+    def __init__(self, logger):
+        self._logger = logger
+
+    def _format(self, message, args):
+        return message % args if args else message
+
+    def info(self, message, *args):
+        self._logger.info(self._format(message, args))
+
+    def warning(self, message, *args):
+        self._logger.warning(self._format(message, args))
+
+    def error(self, message, *args):
+        self._logger.error(self._format(message, args))
+
+    def exception(self, message, *args):
+        import traceback
+        self._logger.error(self._format(message, args) + '\n' + traceback.format_exc())
+
+
+def _plain(value):
+    """ROS parameter value -> plain Python (arrays become lists)."""
+    if isinstance(value, (str, bool, int, float)) or value is None:
+        return value
+    return list(value)
+
+
+class HardwareBridge(Node):
+    """Bridges the planner's commands to the drives and the measured state back to ROS."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, description) in DEFAULTS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=description, read_only=True, dynamic_typing=True))
+        self.declare_parameter('joint_states_period', 0.05, ParameterDescriptor(
+            description='period of joint_states (s)', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]))
+        self.declare_parameter('diagnostics_period', 0.5, ParameterDescriptor(
+            description='period of diagnostics, besides every change (s)', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
+        values = {name: _plain(self.get_parameter(name).value) for name in DEFAULTS}
+        self.config = BusConfig.from_dict(values)
+        self._joint_names = self.config.joint_names
+        self._rejected = 0
+        self._last_rejection = ''
+        self._lock = threading.Lock()
+        self._diagnostics_lock = threading.Lock()
+        self._last_levels = None
+
+        self.generator = SetpointGenerator(self.config)
+        self.mock = None
+        if self.config.mock:
+            self.mock = MockRobot(self.config, channel=self.config.channel,
+                                  interface=self.config.interface).start()
+        self.master = DriveMaster(self.config, self.generator,
+                                  logger=_Log(self.get_logger()))
+
+        self._state_publisher = self.create_publisher(JointState, 'joint_states', 10)
+        self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        commands = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, 'joint_commands', self._on_joint_command, 10,
+                                 callback_group=commands)
+        self.create_subscription(JointState, 'feed_command', self._on_feed_command, 10,
+                                 callback_group=commands)
+        services = ReentrantCallbackGroup()
+        self.create_service(SetBool, '~/enable', self._on_enable, callback_group=services)
+        self.create_service(Trigger, '~/quick_stop', self._on_quick_stop,
+                            callback_group=services)
+        self.create_service(Trigger, '~/zero', self._on_zero, callback_group=services)
+        self._state_timer = self.create_timer(
+            self.get_parameter('joint_states_period').value, self._publish_joint_states,
+            callback_group=MutuallyExclusiveCallbackGroup())
+        self._diagnostics_timer = self.create_timer(
+            self.get_parameter('diagnostics_period').value,
+            lambda: self._publish_diagnostics(self.master.snapshot()),
+            callback_group=MutuallyExclusiveCallbackGroup())
+
+        try:
+            self.master.start()
+        except Exception:
+            if self.mock is not None:
+                self.mock.stop()
+            raise
+        self.master.add_health_callback(self._publish_diagnostics)
+        c = self.config
+        self.get_logger().info(
+            f'{"mock " if c.mock else ""}CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
+            f'{len(c.drives)} drives, {len(c.encoders)} encoders, SYNC every '
+            f'{c.control_period * 1e3:.1f} ms')
+        if c.auto_enable:
+            self.master.enable(True)
+            self.get_logger().info('auto_enable: enabling the drives')
+
+    # --- commands ------------------------------------------------------------------------
+    def _reject(self, topic, reason):
+        with self._lock:
+            self._rejected += 1
+            self._last_rejection = f'{topic}: {reason}'
+        self.get_logger().warning(f'rejected {topic} command (nothing moves): {reason}',
+                                  throttle_duration_sec=1.0)
+
+    @staticmethod
+    def _stamp(msg):
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        return stamp if stamp > 0 else None
+
+    def _on_joint_command(self, msg):
+        try:
+            position, velocity = parse_command(msg.name, msg.position, msg.velocity,
+                                               self._joint_names)
+        except CommandError as error:
+            self._reject('joint_commands', str(error))
+            return
+        self.generator.command_joints(position, velocity, stamp=self._stamp(msg))
+
+    def _on_feed_command(self, msg):
+        try:
+            position, velocity = parse_command(msg.name, msg.position, msg.velocity, ['feed'])
+        except CommandError as error:
+            self._reject('feed_command', str(error))
+            return
+        self.generator.command_feed(float(position[0]),
+                                    None if velocity is None else float(velocity[0]),
+                                    stamp=self._stamp(msg))
+
+    # --- services ------------------------------------------------------------------------
+    def _on_enable(self, request, response):
+        self.master.enable(request.data)
+        wanted = 'OPERATION ENABLED' if request.data else None
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            states = self.master.snapshot().drive_state
+            if (wanted and all(s == wanted for s in states)) or (
+                    not wanted and all(s != 'OPERATION ENABLED' for s in states)):
+                response.success = True
+                response.message = 'drives enabled' if request.data else 'drives disabled'
+                return response
+            time.sleep(0.01)
+        response.success = False
+        states = self.master.snapshot().drive_state
+        response.message = ('timed out; drive states: ' + ', '.join(
+            f'{d.name}={s}' for d, s in zip(self.config.drives, states)
+            if (s != wanted if wanted else s == 'OPERATION ENABLED')))
+        return response
+
+    def _on_quick_stop(self, request, response):
+        self.master.quick_stop()
+        response.success = True
+        response.message = 'quick stop sent to every drive; enable to move again'
+        return response
+
+    def _on_zero(self, request, response):
+        try:
+            offsets = self.master.zero()
+        except RuntimeError as error:
+            response.success = False
+            response.message = str(error)
+            return response
+        response.success = True
+        response.message = ('zeroed at the current (straight) pose: cable_zero_offsets '
+                            f'{[round(v) for v in offsets["cable_zero_offsets"]]}, '
+                            'encoder_zero_offsets '
+                            f'{[round(v) for v in offsets["encoder_zero_offsets"]]}')
+        self.get_logger().info(response.message)
+        return response
+
+    # --- publishing ----------------------------------------------------------------------
+    def _publish_joint_states(self):
+        snapshot = self.master.snapshot()
+        msg = JointState()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.name = self._joint_names + ['feed']
+        msg.position = [float(v) for v in snapshot.joint_positions] + [snapshot.feed]
+        msg.velocity = [float(v) for v in snapshot.joint_velocities] + [snapshot.feed_velocity]
+        self._state_publisher.publish(msg)
+
+    def _publish_diagnostics(self, snapshot):
+        """Publish every status (from the timer, or the control thread on a change)."""
+        with self._diagnostics_lock:
+            array = DiagnosticArray()
+            array.header.stamp = self.get_clock().now().to_msg()
+            array.status.append(self._bridge_status(snapshot))
+            for node, state in zip(snapshot.nodes, snapshot.drive_state + [None] * len(
+                    snapshot.nodes)):
+                array.status.append(self._node_status(node, state))
+            self._diagnostics_publisher.publish(array)
+
+    def _bridge_status(self, snapshot):
+        setpoints = snapshot.setpoints
+        unhealthy = [n for n in snapshot.nodes if n.health != 'ok']
+        with self._lock:
+            rejected, last_rejection = self._rejected, self._last_rejection
+        if unhealthy or snapshot.send_errors and not snapshot.sync_running:
+            level = DiagnosticStatus.ERROR
+        elif not snapshot.motion_allowed or snapshot.hold_reason or setpoints[
+                'clamped_recently']:
+            level = DiagnosticStatus.WARN
+        else:
+            level = DiagnosticStatus.OK
+        message = snapshot.hold_reason or 'following commands'
+        if setpoints['clamped_recently']:
+            message += f'; clamped: {setpoints["last_clamp"]}'
+        values = {
+            'goal': snapshot.goal,
+            'motion_allowed': str(snapshot.motion_allowed).lower(),
+            'hold_reason': snapshot.hold_reason,
+            'unhealthy_nodes': ', '.join(f'{n.name}: {n.message}' for n in unhealthy),
+            'send_errors': str(snapshot.send_errors),
+            'last_send_error': snapshot.last_send_error,
+            'sync_running': str(snapshot.sync_running).lower(),
+            'rejected_commands': str(rejected),
+            'last_rejection': last_rejection,
+            'last_clamp': setpoints['last_clamp'],
+            'command_period': f'{setpoints["command_period"]:.4f}',
+        }
+        for kind, count in setpoints['clamp_counts'].items():
+            values[f'clamped_{kind}'] = str(count)
+        return _status(f'{NODE_NAME}: bridge', level, message, 'hardware_bridge', values)
+
+    def _node_status(self, node, state):
+        level = (DiagnosticStatus.OK if node.health == 'ok' else DiagnosticStatus.ERROR)
+        values = {'health': node.health, 'node_id': str(node.node_id)}
+        if node.kind == 'drive':
+            values['state'] = state or ''
+            values['statusword'] = ('' if node.statusword is None
+                                    else f'0x{node.statusword:04X}')
+            values['position_counts'] = '' if node.position is None else str(node.position)
+        else:
+            values['pitch_counts'] = '' if node.pitch is None else str(node.pitch)
+            values['yaw_counts'] = '' if node.yaw is None else str(node.yaw)
+        values['emcy'] = f'0x{node.emcy_code:04X}'
+        return _status(f'{NODE_NAME}: {node.kind} {node.name}', level, node.message,
+                       f'canopen node {node.node_id}', values)
+
+    def destroy_node(self):
+        """Disable the drives and stop the CAN side before the node goes."""
+        self.master.stop()
+        if self.mock is not None:
+            self.mock.stop()
+        return super().destroy_node()
+
+
+def _status(name, level, message, hardware_id, values):
+    status = DiagnosticStatus()
+    status.name = name
+    status.level = level
+    status.message = message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    return status
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = HardwareBridge()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (ConfigError, InvalidParameterTypeException,
+            InvalidParameterValueException) as error:
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'invalid parameters: {error}')
+        return 1
+    except (OSError, can.CanError) as error:  # e.g. no can0, or SocketCAN missing
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot open the CAN bus: {error}')
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
