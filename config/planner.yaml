@@ -1,0 +1,28 @@
+# Planner defaults: the paper's hardware and its S-bend experiment (SI units: m, rad, s).
+# Start with: ros2 run snake_path_follower planner --ros-args --params-file planner.yaml
+planner:
+  ros__parameters:
+    # Sections from the base; their number is the number of sections (2 joints each).
+    link_lengths: [0.185, 0.185, 0.185, 0.185, 0.185, 0.185]
+    # Cone half-angle limit of every joint's bending angle: 30 deg.
+    joint_limit: 0.5235987755982988
+    # Setting angle = joint_limit - iteration_tolerance: 0.01 deg.
+    iteration_tolerance: 0.00017453292519943296
+    # Bound on the repositioning passes of one step (reported when reached).
+    max_iterations: 100
+    # triangle (paper section 3.2) or proportional (section 3.3).
+    interpolation: triangle
+    # false: the unlimited method (commands are still clamped into joint_limit).
+    use_joint_limits: true
+    # Equal-chord spacing of the target points.
+    sampling_interval: 0.005
+    # Feed advance per step (the paper: = sampling_interval).
+    feed_step: 0.005
+    # One command every step_period (the paper's hardware: 0.2 s).
+    step_period: 0.2
+    # Travel of the feed base; 0.0 = the total body length (1.11 m here).
+    feed_stroke: 0.0
+    # Frame of the paths and markers: feed axis +x, entry point at the origin.
+    frame_id: snake_base
+    # Largest distance from the tip to a new path for it to be joined.
+    path_tolerance: 0.01

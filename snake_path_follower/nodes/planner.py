@@ -1,0 +1,331 @@
+"""
+Planner node: follows nav_msgs/Path input with the joint-limited follow-the-leader method.
+
+A thin adapter between ROS and `PlannerSession` (planner_session.py, no ROS), which owns the
+core library's PathFollower and the state machine.
+
+Subscribes:
+    path              nav_msgs/Path in `frame_id` (latched publishers accepted)
+Publishes, one of each per step while a motion is on (following, paused: hold, retracting):
+    joint_commands    sensor_msgs/JointState joint_<i>_pitch, joint_<i>_yaw (rad, rad/s)
+    feed_command      sensor_msgs/JointState `feed` (m, m/s)
+and
+    diagnostics       diagnostic_msgs/DiagnosticArray, status `<node name>: planner`, message =
+                      state (idle / following / paused / done / retracting / error)
+    ~/markers         visualization_msgs/MarkerArray: path, body, joints
+Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
+Parameters: see config/planner.yaml; invalid values are refused with the reason.
+
+The step timer, the path subscription, the services and the reports each have their own
+callback group; with the MultiThreadedExecutor of `main` a path being validated and resampled
+never delays a step. A path that starts a motion gets its first step computed and published
+in the path callback, so the first command follows the path by about one step's compute time.
+"""
+
+import functools
+import math
+import time
+
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from snake_path_follower.nodes.conversions import (
+    FEED_JOINT, interleave, joint_names, joint_state, path_message_points, PathMessageError)
+from snake_path_follower.nodes.planner_session import (
+    ConfigError, ERROR, PlannerConfig, PlannerSession)
+from snake_path_follower.nodes.qos import LATCHED_PATH
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+DEFAULTS = PlannerConfig()
+REPORT_PERIOD = 1.0  # s: diagnostics while nothing moves
+MARKER_PERIOD = 0.1  # s: markers at most this often
+
+
+def _range(low, high):
+    return [FloatingPointRange(from_value=float(low), to_value=float(high))]
+
+
+PARAMETERS = {
+    # name: (default, descriptor)
+    'link_lengths': (list(DEFAULTS.link_lengths), ParameterDescriptor(
+        description='length of each section from the base (m); their number is the number '
+                    'of sections (2 joints each)',
+        additional_constraints='1..64 values, each 0.001..10 m; not while the body is out')),
+    'joint_limit': (DEFAULTS.joint_limit, ParameterDescriptor(
+        description='cone half-angle limit of every joint bending angle (rad)',
+        floating_point_range=_range(1e-3, math.pi / 2))),
+    'iteration_tolerance': (DEFAULTS.iteration_tolerance, ParameterDescriptor(
+        description='the limit is met when every angle is within joint_limit and the '
+                    'repositioned joints sit at joint_limit - tolerance (rad)',
+        floating_point_range=_range(1e-9, 0.1))),
+    'max_iterations': (DEFAULTS.max_iterations, ParameterDescriptor(
+        description='bound on the repositioning passes of one step (then reported as not '
+                    'converged, commands still within the limits)',
+        integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)])),
+    'interpolation': (DEFAULTS.interpolation, ParameterDescriptor(
+        description='how a joint point is placed between target points',
+        additional_constraints='triangle or proportional')),
+    'use_joint_limits': (DEFAULTS.use_joint_limits, ParameterDescriptor(
+        description='run the joint-limit repositioning (off: the unlimited method; the '
+                    'published commands are still clamped into the limit)')),
+    'sampling_interval': (DEFAULTS.sampling_interval, ParameterDescriptor(
+        description='equal-chord spacing of the target points (m)',
+        floating_point_range=_range(1e-5, 1.0),
+        additional_constraints='at most half the shortest link')),
+    'feed_step': (DEFAULTS.feed_step, ParameterDescriptor(
+        description='feed advance per step (m); feed speed = feed_step / step_period',
+        floating_point_range=_range(1e-5, 1.0),
+        additional_constraints='at most half the shortest link')),
+    'step_period': (DEFAULTS.step_period, ParameterDescriptor(
+        description='time between two commands (s)',
+        floating_point_range=_range(1e-3, 10.0))),
+    'feed_stroke': (DEFAULTS.feed_stroke, ParameterDescriptor(
+        description='travel of the feed base (m); 0 = the total body length',
+        floating_point_range=_range(0.0, 640.0),
+        additional_constraints='at most the total body length')),
+    'frame_id': (DEFAULTS.frame_id, ParameterDescriptor(
+        description='frame of the paths and markers: feed axis +x, entry point at the origin',
+        additional_constraints='non-empty, no spaces')),
+    'path_tolerance': (DEFAULTS.path_tolerance, ParameterDescriptor(
+        description='largest distance (m) from the tip to a new path for it to be joined',
+        floating_point_range=_range(1e-6, 1.0))),
+}
+
+
+class Planner(Node):
+    """Turns nav_msgs/Path input into joint and feed commands within the joint limits."""
+
+    def __init__(self, **kwargs):
+        super().__init__('planner', **kwargs)
+        for name, (default, descriptor) in PARAMETERS.items():
+            self.declare_parameter(name, default, descriptor)
+        # Raises ConfigError (caught in main) when the values given at start cannot be used.
+        self._session = PlannerSession(self._config_from_parameters())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._step_group = MutuallyExclusiveCallbackGroup()
+        self._path_group = MutuallyExclusiveCallbackGroup()
+        self._service_group = MutuallyExclusiveCallbackGroup()
+        self._report_group = MutuallyExclusiveCallbackGroup()
+
+        self._joint_publisher = self.create_publisher(JointState, 'joint_commands', 10)
+        self._feed_publisher = self.create_publisher(JointState, 'feed_command', 10)
+        self._diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, 'diagnostics', 10)
+        self._marker_publisher = self.create_publisher(MarkerArray, '~/markers', 10)
+        self.create_subscription(Path, 'path', self._on_path, LATCHED_PATH,
+                                 callback_group=self._path_group)
+        for name, handler in (('~/pause', self._session.pause),
+                              ('~/resume', self._session.resume),
+                              ('~/retract', self._session.retract),
+                              ('~/reset', self._session.reset)):
+            self.create_service(Trigger, name, functools.partial(self._on_trigger, handler),
+                                callback_group=self._service_group)
+        self._step_timer = self.create_timer(
+            self._session.config.step_period, self._on_step, callback_group=self._step_group)
+        self.create_timer(REPORT_PERIOD, self._publish_diagnostics,
+                          callback_group=self._report_group)
+        self.create_timer(MARKER_PERIOD, self._publish_markers,
+                          callback_group=self._report_group)
+        self._marker_version = None
+        self._path_received = None
+        self.first_command_latency = math.nan
+        self._status_name = f'{self.get_name()}: planner'
+        config = self._session.config
+        self.get_logger().info(
+            f'{len(config.link_lengths)} sections, {config.total_length:.3f} m, joint limit '
+            f'{math.degrees(config.joint_limit):.2f} deg, step {config.feed_step * 1e3:.2f} mm '
+            f'every {config.step_period:.3f} s, paths in {config.frame_id!r}')
+
+    @property
+    def session(self):
+        return self._session
+
+    # ---------------------------------------------------------------- parameters
+
+    def _config_from_parameters(self):
+        values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        return DEFAULTS.updated(values).check()
+
+    def _on_set_parameters(self, parameters):
+        values = {p.name: p.value for p in parameters if p.name in PARAMETERS}
+        if not values:
+            return SetParametersResult(successful=True)
+        old = self._session.config
+        try:
+            candidate = old.updated(values)
+        except (ConfigError, TypeError, ValueError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        reason = self._session.reconfigure(candidate)
+        if reason:
+            self.get_logger().warning(f'parameters refused: {reason}')
+            return SetParametersResult(successful=False, reason=reason)
+        if candidate.step_period != old.step_period:
+            self._step_timer.timer_period_ns = int(round(candidate.step_period * 1e9))
+        self.get_logger().info(
+            'parameters set: ' + ', '.join(f'{k}={v}' for k, v in values.items()))
+        return SetParametersResult(successful=True)
+
+    # ---------------------------------------------------------------- paths and steps
+
+    def _on_path(self, msg):
+        self._path_received = time.perf_counter()
+        try:
+            points = path_message_points(msg, self._session.config.frame_id)
+        except PathMessageError as error:
+            result = self._session.reject(str(error))
+        else:
+            result = self._session.submit_path(points, emit=self._emit_first)
+        if result.accepted:
+            status = self._session.status()
+            self.get_logger().info(
+                f'path of {len(msg.poses)} poses accepted ({status["path_length"]:.3f} m '
+                f'to follow), {status["state"]}')
+        else:
+            self.get_logger().warning(f'path rejected: {result.reason}')
+        self._publish_diagnostics()
+
+    def _emit_first(self, command):
+        """Publish a motion's first step at once and restart the step period from now."""
+        self._step_timer.reset()
+        self._publish_command(command)
+        self.first_command_latency = time.perf_counter() - self._path_received
+
+    def _on_step(self):
+        command = self._session.step(emit=self._publish_command)
+        if command is not None:
+            self._publish_diagnostics()
+
+    def _publish_command(self, command):
+        stamp = self.get_clock().now().to_msg()
+        self._joint_publisher.publish(joint_state(
+            _names(len(command.pitch)), interleave(command.pitch, command.yaw),
+            interleave(command.pitch_velocity, command.yaw_velocity), stamp))
+        self._feed_publisher.publish(joint_state(
+            [FEED_JOINT], [command.feed], [command.feed_velocity], stamp))
+
+    # ---------------------------------------------------------------- services
+
+    def _on_trigger(self, handler, request, response):
+        response.success, response.message = handler()
+        if response.success:
+            self.get_logger().info(response.message)
+        else:
+            self.get_logger().warning(response.message)
+        self._publish_diagnostics()
+        return response
+
+    # ---------------------------------------------------------------- reports
+
+    def _publish_diagnostics(self):
+        status = self._session.status()
+        stats = status['stats']
+        rejected_last = stats.last_rejected_at > stats.last_accepted_at
+        level = DiagnosticStatus.OK
+        if status['state'] == ERROR:
+            level = DiagnosticStatus.ERROR
+        elif rejected_last or not stats.converged or stats.clamped_steps:
+            level = DiagnosticStatus.WARN
+        values = {
+            'state': status['state'],
+            'paused_from': status['resume_state'],
+            'stop_reason': status['stop_reason'],
+            'progress': f'{status["progress"]:.4f}',
+            'tip_arc_length_m': f'{status["tip_arc_length"]:.6f}',
+            'path_length_m': f'{status["path_length"]:.6f}',
+            'feed_m': f'{status["feed"]:.6f}',
+            'feed_stroke_m': f'{status["stroke"]:.6f}',
+            'tip_deviation_m': f'{stats.tip_deviation:.6g}',
+            'body_deviation_m': f'{stats.body_deviation:.6g}',
+            'max_tip_deviation_m': f'{stats.max_tip_deviation:.6g}',
+            'max_body_deviation_m': f'{stats.max_body_deviation:.6g}',
+            'iterations': str(stats.iterations),
+            'total_iterations': str(stats.total_iterations),
+            'converged': str(stats.converged).lower(),
+            'unconverged_steps': str(stats.unconverged_steps),
+            'compute_time_ms': f'{stats.compute_time * 1e3:.4f}',
+            'max_compute_time_ms': f'{stats.max_compute_time * 1e3:.4f}',
+            'first_command_latency_ms': f'{self.first_command_latency * 1e3:.4f}',
+            'steps': str(stats.steps),
+            'max_bending_rad': f'{stats.max_bending:.6f}',
+            'clamped_steps': str(stats.clamped_steps),
+            'max_joint_change_rad': f'{stats.max_joint_change:.6g}',
+            'paths_accepted': str(stats.paths_accepted),
+            'paths_rejected': str(stats.paths_rejected),
+            'last_rejected_path': stats.last_rejected,
+            'error': stats.error,
+        }
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status.append(DiagnosticStatus(
+            level=level, name=self._status_name, message=status['state'],
+            hardware_id=self._session.config.frame_id,
+            values=[KeyValue(key=k, value=v) for k, v in values.items()]))
+        self._diagnostics_publisher.publish(msg)
+
+    def _publish_markers(self):
+        status = self._session.status()
+        if status['version'] == self._marker_version:
+            return
+        self._marker_version = status['version']
+        header_stamp = self.get_clock().now().to_msg()
+        frame = self._session.config.frame_id
+        markers = MarkerArray()
+        specs = (
+            ('path', Marker.LINE_STRIP, status['path_points'], 0.003, (0.2, 0.6, 1.0, 0.8)),
+            ('body', Marker.LINE_STRIP, status['body_points'], 0.012, (1.0, 0.55, 0.1, 1.0)),
+            ('joints', Marker.SPHERE_LIST, status['body_points'], 0.025, (0.9, 0.1, 0.1, 1.0)),
+        )
+        for marker_id, (ns, kind, points, width, rgba) in enumerate(specs):
+            marker = Marker()
+            marker.header.frame_id = frame
+            marker.header.stamp = header_stamp
+            marker.ns, marker.id, marker.type = ns, marker_id, kind
+            marker.action = Marker.ADD if len(points) else Marker.DELETE
+            marker.pose.orientation.w = 1.0
+            marker.scale.x = marker.scale.y = marker.scale.z = width
+            marker.color.r, marker.color.g, marker.color.b, marker.color.a = rgba
+            marker.lifetime = Duration()
+            marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
+            markers.markers.append(marker)
+        self._marker_publisher.publish(markers)
+
+
+@functools.lru_cache(maxsize=8)
+def _names(n_sections):
+    return tuple(joint_names(n_sections))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Planner()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (ConfigError, InvalidParameterTypeException,
+            InvalidParameterValueException) as error:
+        rclpy.logging.get_logger('planner').fatal(f'invalid parameters: {error}')
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

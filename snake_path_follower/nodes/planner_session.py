@@ -1,0 +1,567 @@
+"""
+The planner's logic without ROS: configuration checks, path joining and the state machine.
+
+`PlannerSession` owns the core `PathFollower` and is safe to call from several threads: the
+step timer calls `step()`, the path callback calls `submit_path()`, the services call
+`pause()`, `resume()`, `retract()`, `reset()`. Everything expensive about a new path
+(validation, equal-chord resampling, splicing onto the traversed path) runs in the caller's
+thread without the lock; only the hand-over takes it, so a step never waits for a whole path.
+
+States:
+    idle        body retracted at the entry point, no path
+    following   feeding forward along the path
+    paused      holding the last command (resumes following or retracting)
+    done        end of the path or of the feed stroke reached (`stop_reason` says which)
+    retracting  feeding back along the traversed path to the entry point (then idle)
+    error       a step failed unexpectedly; nothing is commanded (retract or reset)
+"""
+
+from dataclasses import dataclass, field, fields, replace
+import math
+import threading
+import time
+
+import numpy as np
+
+from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
+
+IDLE = 'idle'
+FOLLOWING = 'following'
+PAUSED = 'paused'
+DONE = 'done'
+RETRACTING = 'retracting'
+ERROR = 'error'
+
+INTERPOLATIONS = ('triangle', 'proportional')
+# Below this feed (m) the body counts as retracted (a reset then commands no jump).
+RETRACTED_FEED = 1e-6
+# Angles within this of the limit count as on the limit (rounding of the core's geometry).
+LIMIT_SLACK = 1e-9
+
+
+class ConfigError(ValueError):
+    """A planner configuration that cannot be used; the message says why."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything the planner is configured with (SI units: m, rad, s)."""
+
+    link_lengths: tuple = (0.185,) * 6
+    joint_limit: float = math.radians(30.0)
+    iteration_tolerance: float = math.radians(0.01)
+    max_iterations: int = 100
+    interpolation: str = 'triangle'
+    use_joint_limits: bool = True
+    sampling_interval: float = 0.005
+    feed_step: float = 0.005
+    step_period: float = 0.2
+    feed_stroke: float = 0.0
+    frame_id: str = 'snake_base'
+    path_tolerance: float = 0.01
+
+    # What defines the follower: none of it may change while the body is out.
+    GEOMETRY = ('link_lengths', 'joint_limit', 'iteration_tolerance', 'max_iterations',
+                'interpolation', 'use_joint_limits', 'sampling_interval', 'feed_stroke')
+
+    @classmethod
+    def names(cls):
+        return tuple(f.name for f in fields(cls))
+
+    def updated(self, values):
+        """Return a copy with `values` (name -> value) applied, converted to the field types."""
+        converted = {}
+        for name, value in values.items():
+            if name not in self.names():
+                raise ConfigError(f'unknown planner parameter {name!r}')
+            if name == 'link_lengths':
+                value = tuple(float(v) for v in value)
+            converted[name] = value
+        return replace(self, **converted)
+
+    @property
+    def total_length(self):
+        return float(sum(self.link_lengths))
+
+    @property
+    def stroke(self):
+        """Return the feed stroke in m (0 in the parameter means the total body length)."""
+        return self.feed_stroke if self.feed_stroke > 0.0 else self.total_length
+
+    def problems(self):
+        """Every reason why this configuration cannot be used (empty when it can)."""
+        found = []
+        lengths = self.link_lengths
+        if not 1 <= len(lengths) <= 64:
+            found.append(f'link_lengths needs 1..64 sections, got {len(lengths)}')
+        elif not all(math.isfinite(v) and 1e-3 <= v <= 10.0 for v in lengths):
+            found.append(f'link_lengths must each be 0.001..10 m, got {list(lengths)}')
+        if not (math.isfinite(self.joint_limit) and 0.0 < self.joint_limit <= math.pi / 2):
+            found.append(f'joint_limit must be in (0, pi/2] rad, got {self.joint_limit}')
+        if not (math.isfinite(self.iteration_tolerance)
+                and 0.0 < self.iteration_tolerance < min(0.1, max(self.joint_limit, 1e-12))):
+            found.append('iteration_tolerance must be > 0 and below both 0.1 rad and '
+                         f'joint_limit, got {self.iteration_tolerance}')
+        if not 1 <= self.max_iterations <= 100000:
+            found.append(f'max_iterations must be 1..100000, got {self.max_iterations}')
+        if self.interpolation not in INTERPOLATIONS:
+            found.append(f'interpolation must be one of {", ".join(INTERPOLATIONS)}, '
+                         f'got {self.interpolation!r}')
+        shortest = min(lengths) if lengths else 0.0
+        if not (math.isfinite(self.sampling_interval)
+                and 0.0 < self.sampling_interval <= shortest / 2):
+            found.append('sampling_interval must be > 0 and at most half the shortest link '
+                         f'({shortest / 2:.4g} m), got {self.sampling_interval}')
+        if not (math.isfinite(self.feed_step) and 0.0 < self.feed_step <= shortest / 2):
+            found.append('feed_step must be > 0 and at most half the shortest link '
+                         f'({shortest / 2:.4g} m), got {self.feed_step}')
+        if not (math.isfinite(self.step_period) and 1e-3 <= self.step_period <= 10.0):
+            found.append(f'step_period must be 0.001..10 s, got {self.step_period}')
+        if not (math.isfinite(self.feed_stroke)
+                and 0.0 <= self.feed_stroke <= self.total_length + 1e-12):
+            found.append('feed_stroke must be 0 (= body length) or up to the body length '
+                         f'({self.total_length:.4g} m), got {self.feed_stroke}')
+        if not self.frame_id or self.frame_id != self.frame_id.strip() or ' ' in self.frame_id:
+            found.append(f'frame_id must be a non-empty name without spaces, '
+                         f'got {self.frame_id!r}')
+        if not (math.isfinite(self.path_tolerance) and 0.0 < self.path_tolerance <= 1.0):
+            found.append(f'path_tolerance must be in (0, 1] m, got {self.path_tolerance}')
+        return found
+
+    def check(self):
+        """Raise ConfigError with every problem, or return self."""
+        found = self.problems()
+        if found:
+            raise ConfigError('; '.join(found))
+        return self
+
+
+@dataclass
+class Command:
+    """One step's joint and feed command: positions to reach, velocities to get there."""
+
+    pitch: np.ndarray
+    yaw: np.ndarray
+    feed: float
+    pitch_velocity: np.ndarray
+    yaw_velocity: np.ndarray
+    feed_velocity: float
+
+
+@dataclass
+class SubmitResult:
+    """What became of a submitted path."""
+
+    accepted: bool
+    reason: str = ''
+    # The first step's command when the path started a motion (publish it right away).
+    command: Command = None
+
+
+@dataclass
+class Stats:
+    """Counters and last-step figures reported on diagnostics."""
+
+    steps: int = 0
+    iterations: int = 0
+    total_iterations: int = 0
+    converged: bool = True
+    unconverged_steps: int = 0
+    compute_time: float = 0.0
+    max_compute_time: float = 0.0
+    tip_deviation: float = 0.0
+    body_deviation: float = 0.0
+    max_tip_deviation: float = 0.0
+    max_body_deviation: float = 0.0
+    max_bending: float = 0.0
+    clamped_steps: int = 0
+    max_joint_change: float = 0.0
+    paths_accepted: int = 0
+    paths_rejected: int = 0
+    last_rejected: str = ''
+    last_rejected_at: float = field(default=-math.inf)
+    last_accepted_at: float = field(default=-math.inf)
+    error: str = ''
+
+
+def bending_of(pitch, yaw):
+    """Bending angle of each universal joint: arccos(cos(pitch) cos(yaw)) (rad)."""
+    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+
+
+def clamp_to_cone(pitch, yaw, limit):
+    """
+    Scale each (pitch, yaw) pair towards zero until its bending is within `limit`.
+
+    Returns (pitch, yaw, clamped) where clamped is a bool array of the joints changed. The
+    direction of bending is kept; bisection on the scale keeps the result inside the cone.
+    """
+    pitch = np.array(pitch, dtype=float)
+    yaw = np.array(yaw, dtype=float)
+    over = bending_of(pitch, yaw) > limit
+    if over.any():
+        p, y = pitch[over], yaw[over]
+        low, high = np.zeros(len(p)), np.ones(len(p))
+        for _ in range(60):
+            mid = 0.5 * (low + high)
+            inside = bending_of(mid * p, mid * y) <= limit
+            low = np.where(inside, mid, low)
+            high = np.where(inside, high, mid)
+        pitch[over], yaw[over] = low * p, low * y
+    return pitch, yaw, over
+
+
+class PlannerSession:
+    """Thread-safe path following session: state machine around one core PathFollower."""
+
+    def __init__(self, config, clock=time.perf_counter):
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._config = config.check()
+        self._model = self._make_model(config)
+        self._state = IDLE
+        self._resume_state = FOLLOWING
+        self._stop_reason = ''
+        self._follower = None
+        self._path = None
+        self._version = 0
+        self.stats = Stats()
+        self._set_retracted()
+
+    # ---------------------------------------------------------------- configuration
+
+    @staticmethod
+    def _make_model(config):
+        return SnakeModel(np.array(config.link_lengths), config.joint_limit,
+                          feed_stroke=config.stroke)
+
+    @property
+    def config(self):
+        return self._config
+
+    @property
+    def n_sections(self):
+        return len(self._config.link_lengths)
+
+    def reconfigure(self, config):
+        """Use `config` from now on; return '' or the reason it was refused."""
+        found = config.problems()
+        if found:
+            return '; '.join(found)
+        with self._lock:
+            changed = [name for name in PlannerConfig.GEOMETRY
+                       if getattr(config, name) != getattr(self._config, name)]
+            if changed and self._state != IDLE:
+                return (f'{", ".join(changed)} cannot change while the body is out (state '
+                        f'{self._state}); retract to the entry point first')
+            if changed:
+                try:
+                    model = self._make_model(config)
+                except (ValueError, TypeError) as error:
+                    return f'invalid geometry: {error}'
+                self._model = model
+            self._config = config
+            if changed:
+                self._set_retracted()
+            self._version += 1
+        return ''
+
+    def _set_retracted(self):
+        n = len(self._config.link_lengths)
+        self._pitch = np.zeros(n)
+        self._yaw = np.zeros(n)
+        self._feed = 0.0
+        self._body = np.asarray(self._model.straight_points(0.0), dtype=float)
+        self._tip_arc_length = 0.0
+
+    # ---------------------------------------------------------------- paths
+
+    def submit_path(self, points, emit=None):
+        """
+        Validate, resample and join a new path (N x 3 m); SubmitResult says what happened.
+
+        When the path starts a motion (from idle or done), the first step is computed at once,
+        under the same lock as the hand-over, and passed to `emit(command)` (called with the
+        lock held, so commands reach `emit` in step order whichever thread steps).
+        """
+        config = self._config
+        try:
+            target = TargetPath(np.asarray(points, dtype=float))
+            path = target.resample(config.sampling_interval)
+        except PathError as error:
+            return self._reject(str(error))
+        for attempt in range(3):
+            with self._lock:
+                snapshot = self._snapshot()
+            try:
+                plan = self._join(snapshot, path, config)
+            except PathError as error:
+                return self._reject(str(error))
+            with self._lock:
+                if self._version == snapshot['version']:
+                    return self._hand_over(plan, emit)
+        # Steps keep overtaking the join: do it under the lock (one splice, no resampling).
+        with self._lock:
+            try:
+                plan = self._join(self._snapshot(), path, config)
+            except PathError as error:
+                reason = str(error)
+            else:
+                return self._hand_over(plan, emit)
+        return self._reject(reason)
+
+    def reject(self, reason):
+        """Record a path refused before it reached the session (e.g. a wrong frame)."""
+        return self._reject(reason)
+
+    def _reject(self, reason):
+        with self._lock:
+            self.stats.paths_rejected += 1
+            self.stats.last_rejected = reason
+            self.stats.last_rejected_at = self._clock()
+        return SubmitResult(False, reason)
+
+    def _snapshot(self):
+        return {
+            'version': self._version, 'state': self._state, 'resume': self._resume_state,
+            'path': self._path, 'follower': self._follower, 'tip': self._body[-1].copy(),
+            'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
+        }
+
+    def _join(self, snapshot, path, config):
+        """Work out how `path` joins the current motion; raise PathError if it cannot."""
+        state = snapshot['state']
+        if state == RETRACTING or (state == PAUSED and snapshot['resume'] == RETRACTING):
+            raise PathError('the planner is retracting; send the path once it is idle')
+        if state == ERROR:
+            raise PathError(f'the planner is in error ({self.stats.error}); '
+                            'retract or reset first')
+        if state == DONE and snapshot['feed'] >= self._model_stroke() - 1e-9:
+            raise PathError('the feed stroke is used up; retract before following a new path')
+        tip = snapshot['tip']
+        arc, distance = path.nearest(tip)
+        if distance > config.path_tolerance:
+            where = 'entry point' if state == IDLE else 'tip'
+            raise PathError(
+                f'path cannot be joined: its nearest point is {distance:.4f} m from the '
+                f'{where} at ({tip[0]:.4f}, {tip[1]:.4f}, {tip[2]:.4f}) m, more than '
+                f'path_tolerance {config.path_tolerance:.4f} m')
+        if state == IDLE:
+            joined = self._path_from(path, arc, distance)
+            if joined.length < config.feed_step:
+                raise PathError(f'path ahead of the entry point is only {joined.length:.4f} m '
+                                f'long (less than one feed step of {config.feed_step} m)')
+            follower = PathFollower(
+                self._model, joined, interpolation=config.interpolation,
+                use_joint_limits=config.use_joint_limits,
+                tolerance=config.iteration_tolerance, max_iterations=config.max_iterations)
+            return {'kind': 'new', 'path': joined, 'follower': follower}
+        joined = snapshot['path'].splice(path, snapshot['tip_arc_length'],
+                                         config.path_tolerance)
+        return {'kind': 'splice', 'path': joined}
+
+    @staticmethod
+    def _path_from(path, arc, distance):
+        """`path` from arc length `arc` on, starting at the entry point (the idle tip)."""
+        if arc <= 0.0 and distance == 0.0:
+            return path
+        points = np.asarray(path.points)
+        ahead = points[path.arc_lengths > arc]
+        start = np.asarray(path.point_at(arc), dtype=float)[None, :]
+        return TargetPath(np.vstack([np.zeros((1, 3)), start, ahead]))
+
+    def _model_stroke(self):
+        return self._config.stroke
+
+    def _hand_over(self, plan, emit):
+        """Install a joined path (lock held); start moving from idle or done."""
+        if plan['kind'] == 'new':
+            self._follower = plan['follower']
+            self._tip_arc_length = 0.0
+        else:
+            self._follower.replace_path(plan['path'])
+        self._path = plan['path']
+        self._version += 1
+        self.stats.paths_accepted += 1
+        self.stats.last_accepted_at = self._clock()
+        command = None
+        if self._state in (IDLE, DONE):
+            self._state = FOLLOWING
+            self._stop_reason = ''
+            command = self._step_locked()
+            if command is not None and emit is not None:
+                emit(command)
+        return SubmitResult(True, '', command)
+
+    # ---------------------------------------------------------------- stepping
+
+    def step(self, emit=None):
+        """
+        Run one step of the current motion; return the Command to publish, or None.
+
+        `emit(command)` is called with the lock held, so commands keep their order.
+        """
+        with self._lock:
+            command = self._step_locked()
+            if command is not None and emit is not None:
+                emit(command)
+            return command
+
+    def _step_locked(self):
+        if self._state == PAUSED:
+            return self._command(self._pitch, self._yaw, self._feed)
+        if self._state == FOLLOWING:
+            increment = self._config.feed_step
+        elif self._state == RETRACTING:
+            increment = -self._config.feed_step
+        else:
+            return None
+        started = self._clock()
+        try:
+            arrangement = self._follower.step(increment)
+        except Exception as error:  # noqa: B902 - any failure stops the motion, not the node
+            self._state = ERROR
+            self.stats.error = f'step failed: {type(error).__name__}: {error}'
+            self._version += 1
+            return None
+        elapsed = self._clock() - started
+        command = self._apply(arrangement, elapsed)
+        if self._follower.done:
+            self._stop_reason = self._follower.stop_reason
+            if self._state == RETRACTING:
+                self._state = IDLE
+                self._follower = None
+                self._path = None
+                self._set_retracted_if_home()
+            else:
+                self._state = DONE
+        return command
+
+    def _set_retracted_if_home(self):
+        if self._feed <= RETRACTED_FEED:
+            self._feed = 0.0
+            self._tip_arc_length = 0.0
+
+    def _apply(self, arrangement, elapsed):
+        """Record a step's arrangement (lock held) and turn it into a safe Command."""
+        config = self._config
+        pitch, yaw, _ = clamp_to_cone(arrangement.pitch, arrangement.yaw, config.joint_limit)
+        feed = float(np.clip(arrangement.base_displacement, 0.0, config.stroke))
+        stats = self.stats
+        stats.steps += 1
+        stats.iterations = int(arrangement.iterations)
+        stats.total_iterations += stats.iterations
+        stats.converged = bool(arrangement.converged)
+        stats.unconverged_steps += 0 if stats.converged else 1
+        stats.compute_time = elapsed
+        stats.max_compute_time = max(stats.max_compute_time, elapsed)
+        stats.tip_deviation = float(arrangement.tip_deviation)
+        stats.body_deviation = float(arrangement.body_deviation)
+        stats.max_tip_deviation = max(stats.max_tip_deviation, stats.tip_deviation)
+        stats.max_body_deviation = max(stats.max_body_deviation, stats.body_deviation)
+        excess = bending_of(np.asarray(arrangement.pitch), np.asarray(arrangement.yaw))
+        stats.max_bending = max(stats.max_bending, float(np.max(excess, initial=0.0)))
+        if np.any(excess > config.joint_limit + LIMIT_SLACK):
+            stats.clamped_steps += 1
+        change = np.concatenate([np.abs(pitch - self._pitch), np.abs(yaw - self._yaw)])
+        stats.max_joint_change = max(stats.max_joint_change, float(np.max(change, initial=0)))
+        command = self._command(pitch, yaw, feed)
+        self._body = np.asarray(arrangement.points, dtype=float)
+        self._tip_arc_length = float(arrangement.tip_arc_length)
+        self._version += 1
+        return command
+
+    def _command(self, pitch, yaw, feed):
+        """Command to (pitch, yaw, feed) from the last one, and remember it (lock held)."""
+        period = self._config.step_period
+        command = Command(
+            pitch=np.array(pitch), yaw=np.array(yaw), feed=float(feed),
+            pitch_velocity=(pitch - self._pitch) / period,
+            yaw_velocity=(yaw - self._yaw) / period,
+            feed_velocity=(feed - self._feed) / period)
+        self._pitch, self._yaw, self._feed = command.pitch, command.yaw, command.feed
+        return command
+
+    # ---------------------------------------------------------------- services
+
+    def pause(self):
+        """Hold the current command; (success, message)."""
+        with self._lock:
+            if self._state in (FOLLOWING, RETRACTING):
+                self._resume_state = self._state
+                self._state = PAUSED
+                self._version += 1
+                return True, f'paused ({self._resume_state})'
+            if self._state == PAUSED:
+                return True, 'already paused'
+            return False, f'nothing to pause: state is {self._state}'
+
+    def resume(self):
+        """Go on with the paused motion; (success, message)."""
+        with self._lock:
+            if self._state == PAUSED:
+                self._state = self._resume_state
+                self._version += 1
+                return True, f'resumed {self._state}'
+            if self._state in (FOLLOWING, RETRACTING):
+                return True, f'already {self._state}'
+            return False, f'nothing to resume: state is {self._state}'
+
+    def retract(self):
+        """Feed back along the traversed path to the entry point; (success, message)."""
+        with self._lock:
+            if self._state == IDLE:
+                return True, 'already retracted (idle)'
+            if self._follower is None:
+                return False, f'no traversed path to retract along (state {self._state})'
+            self._state = RETRACTING
+            self._stop_reason = ''
+            self._version += 1
+            return True, 'retracting along the traversed path'
+
+    def reset(self):
+        """Forget the path and the reports; only with the body retracted (no jump)."""
+        with self._lock:
+            if self._feed > RETRACTED_FEED:
+                return False, (f'the body is out (feed {self._feed:.4f} m, state {self._state}); '
+                               'call retract first: a reset now would command a jump')
+            self._state = IDLE
+            self._resume_state = FOLLOWING
+            self._stop_reason = ''
+            self._follower = None
+            self._path = None
+            self._set_retracted()
+            self.stats = Stats()
+            self._version += 1
+            return True, 'reset: idle at the entry point'
+
+    # ---------------------------------------------------------------- reports
+
+    @property
+    def state(self):
+        return self._state
+
+    def status(self):
+        """Return a consistent snapshot of the state and figures for diagnostics and markers."""
+        with self._lock:
+            stats = replace(self.stats)
+            path_length = self._path.length if self._path is not None else 0.0
+            progress = (min(1.0, self._tip_arc_length / path_length)
+                        if path_length > 0.0 else 0.0)
+            return {
+                'state': self._state,
+                'resume_state': self._resume_state if self._state == PAUSED else '',
+                'stop_reason': self._stop_reason,
+                'progress': progress,
+                'tip_arc_length': self._tip_arc_length,
+                'path_length': path_length,
+                'feed': self._feed,
+                'stroke': self._config.stroke,
+                'stats': stats,
+                'path_points': (np.asarray(self._path.points)
+                                if self._path is not None else np.zeros((0, 3))),
+                'body_points': self._body.copy(),
+                'pitch': self._pitch.copy(),
+                'yaw': self._yaw.copy(),
+                'version': self._version,
+            }

@@ -1,0 +1,374 @@
+"""The planner node in-process: paths in, joint and feed commands out, services, parameters."""
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+import numpy as np
+import pytest
+from rcl_interfaces.msg import ParameterType
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.parameter import Parameter
+from ros_support import LATCHED_PATH, wait_for
+from sensor_msgs.msg import JointState
+from snake_path_follower.core import PathFollower, SnakeModel, TargetPath
+from snake_path_follower.core.scenarios import s_bend
+from snake_path_follower.nodes.conversions import joint_names
+from snake_path_follower.nodes.planner import Planner
+from snake_path_follower.nodes.planner_session import ConfigError, PlannerConfig
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+LIMIT = math.radians(30.0)
+STEP_PERIOD = 0.01
+DEADLINE = 20.0
+
+
+def path_msg(points, frame_id='snake_base'):
+    msg = Path()
+    msg.header.frame_id = frame_id
+    for point in points:
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = map(float, point)
+        pose.pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    return msg
+
+
+def s_bend_points():
+    return np.asarray(s_bend().resample(0.005).points)
+
+
+class Rig:
+    """A planner node in the harness with recordings of everything it publishes."""
+
+    def __init__(self, ros, **parameters):
+        parameters.setdefault('step_period', STEP_PERIOD)
+        self.ros = ros
+        self.node = ros.add_node(Planner(
+            context=ros.context,
+            parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()]))
+        self.joints = ros.record(JointState, 'joint_commands')
+        self.feed = ros.record(JointState, 'feed_command')
+        self.diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+        self.markers = ros.record(MarkerArray, 'planner/markers')
+        self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
+        ros.wait_for_subscribers(self.paths)
+        # One client per service, matched before any motion (a client made and used at once
+        # can lose its first request while topics are busy).
+        self.clients = {name: ros.node.create_client(Trigger, f'planner/{name}')
+                        for name in ('pause', 'resume', 'retract', 'reset')}
+        for name, client in self.clients.items():
+            wait_for(client.service_is_ready, 10.0, what=f'service planner/{name}')
+        wait_for(lambda: self.node.count_subscribers('joint_commands') >= 1
+                 and self.node.count_subscribers('diagnostics') >= 1, 10.0,
+                 what='recordings subscribed')
+
+    def publish(self, points, frame_id='snake_base'):
+        msg = points if isinstance(points, Path) else path_msg(points, frame_id)
+        self.paths.publish(msg)
+
+    def status(self):
+        """Return the key/values of the latest planner diagnostics, with 'message'."""
+        msg = self.diagnostics.last()
+        if msg is None:
+            return {}
+        status = msg.status[0]
+        values = {kv.key: kv.value for kv in status.values}
+        values['message'] = status.message
+        values['level'] = status.level
+        values['name'] = status.name
+        return values
+
+    def wait_state(self, state, timeout=DEADLINE):
+        wait_for(lambda: self.status().get('message') == state, timeout,
+                 what=f'planner state {state!r} (last {self.status().get("message")!r})')
+        return self.status()
+
+    def wait_rejected(self, count, timeout=DEADLINE):
+        wait_for(lambda: int(self.status().get('paths_rejected', 0)) >= count, timeout,
+                 what=f'{count} rejected path(s)')
+        return self.status()
+
+    def call(self, service, timeout=5.0):
+        future = self.clients[service].call_async(Trigger.Request())
+        wait_for(future.done, timeout, what=f'response of planner/{service}')
+        return future.result()
+
+    def commands(self):
+        """(positions (k, 2n), velocities, feed (k,), feed velocity (k,)) recorded so far."""
+        joints, feed = self.joints.messages, self.feed.messages
+        count = min(len(joints), len(feed))
+        return (np.array([m.position for m in joints[:count]]),
+                np.array([m.velocity for m in joints[:count]]),
+                np.array([m.position[0] for m in feed[:count]]),
+                np.array([m.velocity[0] for m in feed[:count]]))
+
+
+def bending(positions):
+    pitch, yaw = positions[:, 0::2], positions[:, 1::2]
+    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+
+
+def assert_within_limits(rig, limit=LIMIT, stroke=1.11):
+    positions, _, feed, _ = rig.commands()
+    assert len(positions)
+    assert np.all(bending(positions) <= limit + 1e-9)
+    assert np.all(feed >= 0.0) and np.all(feed <= stroke + 1e-12)
+
+
+def offline_run(points, link_lengths=(0.185,) * 6, limit=LIMIT, feed_step=0.005,
+                interval=0.005):
+    """Run the core library alone, as the node should: (pitch, yaw, feed) per step."""
+    model = SnakeModel(np.array(link_lengths), limit)
+    follower = PathFollower(model, TargetPath(points).resample(interval),
+                            tolerance=math.radians(0.01))
+    rows = []
+    while not follower.done:
+        arrangement = follower.step(feed_step)
+        rows.append(np.concatenate([np.column_stack(
+            [arrangement.pitch, arrangement.yaw]).reshape(-1), [arrangement.base_displacement]]))
+    return np.array(rows), follower.stop_reason
+
+
+def test_s_bend_followed_to_done_matches_core_within_limits(ros):
+    rig = Rig(ros)
+    assert rig.status() == {} or rig.status()['message'] == 'idle'
+    points = s_bend_points()
+    sent = time.monotonic()
+    rig.publish(points)
+    status = rig.wait_state('done')
+    positions, velocities, feed, feed_velocity = rig.commands()
+    expected, reason = offline_run(points)
+    latency = 1e3 * (rig.joints.arrival_times[0] - sent)
+    print(f'\nS-bend: {len(positions)} steps; first command {latency:.2f} ms after publishing; '
+          f'in-node latency {status["first_command_latency_ms"]} ms; compute per step '
+          f'last {status["compute_time_ms"]} ms, max {status["max_compute_time_ms"]} ms')
+    assert status['stop_reason'] == reason == 'end of path'
+    assert len(positions) == len(expected)
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+    np.testing.assert_allclose(feed, expected[:, -1], atol=1e-12)
+    assert_within_limits(rig)
+    # Velocities are each step's change over the step period, from the straight body at rest.
+    previous = np.vstack([np.zeros((1, positions.shape[1])), positions[:-1]])
+    np.testing.assert_allclose(velocities, (positions - previous) / STEP_PERIOD, atol=1e-9)
+    np.testing.assert_allclose(feed_velocity, np.diff(feed, prepend=0.0) / STEP_PERIOD,
+                               atol=1e-9)
+    assert rig.joints.last().name == joint_names(6)
+    assert rig.feed.last().name == ['feed']
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in rig.joints.messages]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:])) and stamps[0] > 0
+    assert status['name'] == 'planner: planner' and status['level'] == DiagnosticStatus.OK
+    assert float(status['progress']) == pytest.approx(1.0, abs=1e-3)
+    assert int(status['steps']) == len(positions)
+    assert int(status['total_iterations']) >= len(positions)
+    wait_for(lambda: any(len(m.markers) == 3 and len(m.markers[0].points) > 100
+                         for m in rig.markers.messages), 5.0, what='path/body/joint markers')
+    # Done: nothing more is commanded.
+    count = len(rig.joints)
+    rig.call('pause')
+    assert len(rig.joints) == count
+
+
+def joint_steps(positions):
+    return np.max(np.abs(np.diff(positions, axis=0)), initial=0.0)
+
+
+def test_extending_the_path_while_moving_has_no_jump(ros):
+    rig = Rig(ros)
+    full = s_bend_points()
+    first = full[full[:, 0] < 0.35]  # the first ~0.4 m
+    rig.publish(first)
+    rig.wait_state('following')
+    wait_for(lambda: len(rig.joints) > 20, DEADLINE, what='20 steps on the first path')
+    rig.publish(full)
+    wait_for(lambda: int(rig.status().get('paths_accepted', 0)) == 2, DEADLINE,
+             what='extension accepted')
+    status = rig.wait_state('done')
+    positions, velocities, feed, _ = rig.commands()
+    expected, _ = offline_run(full)
+    assert status['stop_reason'] == 'end of path'
+    assert feed[-1] == pytest.approx(expected[-1, -1], abs=0.006)
+    # Positions continuous: no step changes a joint more than the uninterrupted run does.
+    assert joint_steps(positions) <= 1.2 * joint_steps(expected[:, :-1]) + 1e-3
+    assert np.max(np.abs(velocities)) <= 1.2 * joint_steps(expected[:, :-1]) / STEP_PERIOD + 0.1
+    assert_within_limits(rig)
+
+
+def test_bending_the_path_ahead_while_moving_has_no_jump(ros):
+    rig = Rig(ros)
+    full = s_bend_points()
+    rig.publish(full)
+    wait_for(lambda: len(rig.feed) > 40, DEADLINE, what='40 steps')
+    rig.call('pause')
+    rig.wait_state('paused')
+    tip_x = 0.3 * math.sin(float(rig.feed.last().position[0]) / 0.3)
+    # Same path up to just beyond the tip, then a gentler arc: bends the path ahead only.
+    kept = full[full[:, 0] <= tip_x + 0.01]
+    start, heading = kept[-1], kept[-1] - kept[-2]
+    heading /= np.linalg.norm(heading)
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]) @ heading
+    arc = [start + 0.6 * (math.sin(a) * heading + (1 - math.cos(a)) * turn)
+           for a in np.linspace(0.0, 0.6, 80)[1:]]
+    rig.publish(np.vstack([kept, arc]))
+    wait_for(lambda: int(rig.status().get('paths_accepted', 0)) == 2, DEADLINE,
+             what='bent path accepted')
+    rig.call('resume')
+    status = rig.wait_state('done')
+    positions, _, _, _ = rig.commands()
+    assert status['stop_reason'] in ('end of path', 'feed stroke')
+    assert joint_steps(positions) <= 0.1  # rad per 5 mm step: no jump
+    assert_within_limits(rig)
+
+
+BAD_PATHS = [
+    ('empty', lambda: path_msg([]), 'empty'),
+    ('one pose', lambda: path_msg([[0.0, 0.0, 0.0]]), 'two distinct points'),
+    ('NaN', lambda: path_msg([[0, 0, 0], [0.1, math.nan, 0], [0.2, 0, 0]]), 'NaN'),
+    ('inf', lambda: path_msg([[0, 0, 0], [0.1, 0, math.inf], [0.2, 0, 0]]), 'inf'),
+    ('wrong frame', lambda: path_msg([[0, 0, 0], [0.2, 0, 0]], 'map'), "frame 'map'"),
+    ('empty frame', lambda: path_msg([[0, 0, 0], [0.2, 0, 0]], ''), 'empty frame_id'),
+    ('zero-length segments only', lambda: path_msg([[0.0, 0.0, 0.0]] * 5),
+     'two distinct points'),
+    ('start far from the tip', lambda: path_msg([[0.3, 0.2, 0], [0.6, 0.2, 0]]),
+     'cannot be joined'),
+]
+
+
+def test_bad_paths_are_rejected_with_the_reason_and_move_nothing(ros):
+    rig = Rig(ros)
+    for count, (what, make, reason) in enumerate(BAD_PATHS, start=1):
+        rig.publish(make())
+        status = rig.wait_rejected(count)
+        assert reason in status['last_rejected_path'], what
+        assert status['message'] == 'idle', what
+        assert status['level'] == DiagnosticStatus.WARN, what
+    assert len(rig.joints) == 0 and len(rig.feed) == 0
+    assert rig.node.context.ok()
+    # A valid path afterwards is followed.
+    line = np.column_stack([np.linspace(0.0, 0.1, 21), np.zeros(21), np.zeros(21)])
+    rig.publish(line)
+    status = rig.wait_state('done')
+    assert status['stop_reason'] == 'end of path' and status['level'] == DiagnosticStatus.OK
+    assert rig.feed.last().position[0] == pytest.approx(0.1, abs=1e-9)
+
+
+def test_a_path_that_cannot_be_joined_leaves_the_motion_going(ros):
+    rig = Rig(ros)
+    rig.publish(s_bend_points())
+    wait_for(lambda: len(rig.feed) > 10, DEADLINE, what='10 steps')
+    rig.publish(np.array([[0.0, -0.5, 0.0], [0.5, -0.5, 0.0]]))
+    status = rig.wait_rejected(1)
+    assert 'cannot be joined' in status['last_rejected_path']
+    assert 'from the tip' in status['last_rejected_path']
+    assert status['message'] == 'following'
+    status = rig.wait_state('done')
+    assert status['stop_reason'] == 'end of path'
+    expected, _ = offline_run(s_bend_points())
+    positions, _, _, _ = rig.commands()
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+
+
+def test_too_tight_path_followed_within_limits_with_the_shortfall_reported(ros):
+    rig = Rig(ros)
+    angle = np.linspace(0.0, math.pi, 120)
+    radius = 0.08  # far tighter than 30 deg per 185 mm link allows
+    rig.publish(np.column_stack([radius * np.sin(angle), radius * (1 - np.cos(angle)),
+                                 np.zeros_like(angle)]))
+    status = rig.wait_state('done')
+    assert_within_limits(rig)
+    assert float(status['max_tip_deviation_m']) > 0.005 or int(status['unconverged_steps'])
+    assert status['level'] == DiagnosticStatus.WARN or float(status['max_tip_deviation_m']) > 0
+
+
+def test_path_longer_than_the_reach_stops_at_the_feed_stroke(ros):
+    rig = Rig(ros, feed_stroke=0.1)
+    rig.publish(np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]))
+    status = rig.wait_state('done')
+    assert status['stop_reason'] == 'feed stroke'
+    assert rig.feed.last().position[0] == pytest.approx(0.1, abs=1e-9)
+    assert_within_limits(rig, stroke=0.1)
+    # The stroke is used up: a new path is refused with the reason, the body stays.
+    rig.publish(np.array([[0.0, 0.0, 0.0], [0.6, 0.0, 0.0]]))
+    assert 'feed stroke' in rig.wait_rejected(1)['last_rejected_path']
+
+
+def test_pause_resume_retract_reset(ros):
+    rig = Rig(ros)
+    response = rig.call('pause')
+    assert not response.success and 'idle' in response.message
+    rig.publish(s_bend_points())
+    wait_for(lambda: len(rig.feed) > 10, DEADLINE, what='10 steps')
+    assert rig.call('pause').success
+    rig.wait_state('paused')
+    held = len(rig.feed)
+    wait_for(lambda: len(rig.feed) > held + 5, DEADLINE, what='hold commands')
+    hold = [m.position[0] for m in rig.feed.messages[held:]]
+    assert max(hold) - min(hold) == 0.0
+    assert all(v == 0.0 for m in rig.joints.messages[held + 1:] for v in m.velocity)
+    response = rig.call('reset')
+    assert not response.success and 'retract' in response.message
+    assert rig.call('resume').success
+    rig.wait_state('following')
+    wait_for(lambda: rig.feed.last().position[0] > hold[0] + 0.02, DEADLINE, what='feeding')
+    assert rig.call('retract').success
+    rig.wait_state('retracting')
+    status = rig.wait_state('idle')
+    assert status['stop_reason'] == 'entry point'
+    feed = np.array([m.position[0] for m in rig.feed.messages])
+    peak = int(np.argmax(feed))
+    assert np.all(np.diff(feed[peak:]) <= 1e-12) and feed[-1] == pytest.approx(0.0, abs=1e-9)
+    positions, _, _, _ = rig.commands()
+    assert np.max(np.abs(positions[-1])) < 1e-6  # straight again at the entry point
+    assert joint_steps(positions) <= 0.1
+    assert_within_limits(rig)
+    assert rig.call('reset').success
+    rig.publish(s_bend_points())
+    rig.wait_state('following')
+
+
+def test_parameters_refused_with_a_reason(ros):
+    rig = Rig(ros)
+    node = rig.node
+    refused = [
+        Parameter('link_lengths', value=[0.185, 0.0]),
+        Parameter('interpolation', value='cubic'),
+        Parameter('frame_id', value=''),
+        Parameter('feed_stroke', value=5.0),
+        Parameter('feed_step', value=0.2),
+    ]
+    for parameter in refused:
+        result = node.set_parameters([parameter])[0]
+        assert not result.successful and result.reason, parameter.name
+    result = node.set_parameters([Parameter('joint_limit', value=-1.0)])[0]
+    assert not result.successful  # outside the descriptor's range
+    assert node.get_parameter('interpolation').value == 'triangle'
+    assert node.describe_parameter('joint_limit').floating_point_range[0].to_value == \
+        pytest.approx(math.pi / 2)
+    assert node.describe_parameter('link_lengths').type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    # Geometry cannot change while moving; the step period can.
+    rig.publish(s_bend_points())
+    rig.wait_state('following')
+    result = node.set_parameters([Parameter('joint_limit', value=0.4)])[0]
+    assert not result.successful and 'cannot change while' in result.reason
+    assert node.set_parameters([Parameter('step_period', value=0.005)])[0].successful
+    rig.wait_state('done')
+    assert rig.call('retract').success
+    rig.wait_state('idle')
+    assert node.set_parameters([Parameter('link_lengths', value=[0.2] * 4)])[0].successful
+    rig.publish(np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0]]))
+    rig.wait_state('done')
+    assert rig.joints.last().name == joint_names(4)
+
+
+def test_invalid_start_parameters_refused(ros):
+    with pytest.raises(ConfigError, match='feed_stroke'):
+        Planner(context=ros.context,
+                parameter_overrides=[Parameter('feed_stroke', value=3.0)])
+    with pytest.raises(InvalidParameterValueException):
+        Planner(context=ros.context,
+                parameter_overrides=[Parameter('step_period', value=0.0)])
+    assert PlannerConfig().check() == PlannerConfig()

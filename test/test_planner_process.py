@@ -1,0 +1,91 @@
+"""The installed `planner` executable end to end, started from the installed planner.yaml."""
+
+import math
+import os
+import tempfile
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Path
+import numpy as np
+from ros_support import installed_config, LATCHED_PATH, NodeProcess, wait_for
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from test_planner_node import bending, path_msg, s_bend_points
+import yaml
+
+DEADLINE = 30.0
+
+
+def planner_status(recording, name='planner: planner'):
+    for msg in reversed(recording.messages):
+        for status in msg.status:
+            if status.name == name:
+                values = {kv.key: kv.value for kv in status.values}
+                values['message'] = status.message
+                return values
+    return {}
+
+
+def test_installed_config_holds_every_parameter_with_the_paper_defaults():
+    with open(installed_config('planner.yaml')) as stream:
+        parameters = yaml.safe_load(stream)['planner']['ros__parameters']
+    assert parameters['step_period'] == 0.2
+    assert parameters['link_lengths'] == [0.185] * 6
+    assert parameters['joint_limit'] == math.radians(30.0)
+    assert parameters['frame_id'] == 'snake_base'
+    assert {'iteration_tolerance', 'interpolation', 'use_joint_limits', 'sampling_interval',
+            'feed_step', 'feed_stroke', 'path_tolerance'} <= set(parameters)
+
+
+def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
+    joints = ros.record(JointState, 'joint_commands')
+    feed = ros.record(JointState, 'feed_command')
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+    paths = ros.publisher(Path, 'path', LATCHED_PATH)
+    with NodeProcess('planner', params_files=[installed_config('planner.yaml')],
+                     parameters={'step_period': 0.01}) as planner:
+        wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
+                 what='planner up and idle')
+        assert 'step 5.00 mm every 0.010 s' in planner.output()
+        paths.publish(path_msg(s_bend_points()))
+        wait_for(lambda: planner_status(diagnostics).get('message') == 'done', DEADLINE,
+                 what='S-bend done')
+        status = planner_status(diagnostics)
+        assert status['stop_reason'] == 'end of path'
+        positions = np.array([m.position for m in joints.messages])
+        assert len(positions) == int(status['steps']) > 150
+        assert np.all(bending(positions) <= math.radians(30.0) + 1e-9)
+        assert abs(feed.last().position[0] - 0.942) < 0.01
+        print(f'\nprocess: in-node latency {status["first_command_latency_ms"]} ms, compute '
+              f'per step max {status["max_compute_time_ms"]} ms')
+        response = ros.call(Trigger, 'planner/retract')
+        assert response.success
+        wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
+                 what='retracted')
+        assert feed.last().position[0] == 0.0
+        assert planner.alive()
+    assert planner.process.returncode == 0
+
+
+def test_names_are_relative_so_they_can_be_remapped(ros):
+    diagnostics = ros.record(DiagnosticArray, '/snake/diagnostics')
+    with NodeProcess('planner', args=['--ros-args', '-r', '__ns:=/snake', '-r',
+                                      '__node:=front'],
+                     parameters={'step_period': 0.01}):
+        wait_for(lambda: planner_status(diagnostics, 'front: planner'), DEADLINE,
+                 what='diagnostics of /snake/front')
+        response = ros.call(Trigger, '/snake/front/pause')
+        assert not response.success and 'idle' in response.message
+
+
+def test_invalid_parameters_file_stops_at_start_with_the_reason():
+    with tempfile.NamedTemporaryFile('w', suffix='.yaml', delete=False) as stream:
+        yaml.safe_dump({'planner': {'ros__parameters': {
+            'link_lengths': [0.185, -0.1], 'interpolation': 'triangle'}}}, stream)
+    try:
+        with NodeProcess('planner', params_files=[stream.name]) as planner:
+            planner.process.wait(DEADLINE)
+            assert planner.process.returncode == 1
+            assert 'link_lengths' in planner.output()
+    finally:
+        os.unlink(stream.name)
