@@ -8,7 +8,7 @@ deviations are measured against; the follower is given a coarser resampling of t
 (e.g. `s_bend().resample(0.005)`, the paper's 5 mm target points).
 
 The paper gives the helices and the sinusoid in mm without a parameter range or a placement;
-here each is rotated so its tangent at t = 0 is +x (the rotation that turns the tangent onto
+here each is rotated so its tangent at its first point is +x (the rotation that turns the tangent onto
 +x about their common normal) and cut at the arc length `length` (default 0.95 m, within the
 reach of the 6 x 185 mm = 1.11 m body, so the tip can reach the end with the base stroke).
 """
@@ -24,6 +24,8 @@ from snake_path_follower.core.path import TargetPath
 IDEAL_SPACING = 1e-4
 DEFAULT_LENGTH = 0.95
 S_BEND_RADIUS = 0.3
+# Where the conic helix is entered (see conic_helix).
+CONIC_HELIX_T_START = 2.6
 
 
 def s_bend(spacing=IDEAL_SPACING, radius=S_BEND_RADIUS):
@@ -58,15 +60,15 @@ def _rotation_onto_x(tangent):
     return np.eye(3) + s * cross + (1.0 - c) * cross @ cross
 
 
-def _place(curve, length, spacing, t_max=40.0, samples=200001):
+def _place(curve, length, spacing, t_start=0.0, t_max=40.0, samples=200001):
     """
-    Return the dense TargetPath of `curve(t)` (mm) for t in [0, T], placed and cut.
+    Return the dense TargetPath of `curve(t)` (mm) for t from `t_start`, placed and cut.
 
     The curve is sampled finely, cut where its arc length reaches `length` (m), resampled at
-    equal arc length `spacing`, shifted so t = 0 is the origin and rotated so the tangent at
-    t = 0 is +x.
+    equal arc length `spacing`, shifted so t = t_start is the origin and rotated so the
+    tangent there is +x.
     """
-    t = np.linspace(0.0, t_max, samples)
+    t = np.linspace(t_start, t_start + t_max, samples)
     points = curve(t) * 1e-3
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     if arc[-1] < length:
@@ -79,12 +81,19 @@ def _place(curve, length, spacing, t_max=40.0, samples=200001):
     return TargetPath(dense @ _rotation_onto_x(tangent).T)
 
 
-def conic_helix(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH):
-    """Return the conic helix of eq 20 (mm): x = 60t sin(pi t/15), y = 24t, z = 60t cos."""
+def conic_helix(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH, t_start=CONIC_HELIX_T_START):
+    """
+    Return the conic helix of eq 20 (mm): x = 60t sin(pi t/15), y = 24t, z = 60t cos.
+
+    Its curvature falls with t (R = 166 mm at t = 0). The paper's Table 2 gives 38.15 deg as
+    the largest bend of the 6 x 185 mm body without limits; entered at t = 0 it would be
+    53.5 deg (and too tight to follow within 30 deg), so the curve is taken from
+    t_start = 2.6, where following it without limits gives 38.2 deg.
+    """
     def curve(t):
         return np.column_stack([60.0 * t * np.sin(math.pi * t / 15.0), 24.0 * t,
                                 60.0 * t * np.cos(math.pi * t / 15.0)])
-    return _place(curve, length, spacing)
+    return _place(curve, length, spacing, t_start=t_start)
 
 
 def sinusoid(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH):
