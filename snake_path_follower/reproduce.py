@@ -180,7 +180,7 @@ def format_table(result):
                          f'{row["iterations"]:>10d}{row["max_rotation_deg"]:>18.4f}'
                          f'{row["time_per_step_ms"]:>10.3f}')
         lines.append('')
-    lines.append('Times: median per step, this machine (CPython); the paper\'s: MATLAB, '
+    lines.append("Times: median per step, this machine (CPython); the paper's: MATLAB, "
                  'i7-8700. Deviations against the ideal curve (0.1 mm polyline).')
     return '\n'.join(lines)
 
@@ -188,7 +188,7 @@ def format_table(result):
 def main(argv=None):
     """Run the reproduction and print the table (or JSON with --json)."""
     parser = argparse.ArgumentParser(
-        prog='reproduce', description='Reproduce the paper\'s figures (Tables 1-4).')
+        prog='reproduce', description="Reproduce the paper's figures (Tables 1-4).")
     parser.add_argument('--json', action='store_true', help='print the figures as JSON')
     parser.add_argument('--quick', action='store_true',
                         help=f'Table 4 at {QUICK_TOLERANCES} deg only')

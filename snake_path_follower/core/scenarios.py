@@ -8,9 +8,10 @@ deviations are measured against; the follower is given a coarser resampling of t
 (e.g. `s_bend().resample(0.005)`, the paper's 5 mm target points).
 
 The paper gives the helices and the sinusoid in mm without a parameter range or a placement;
-here each is rotated so its tangent at its first point is +x (the rotation that turns the tangent onto
-+x about their common normal) and cut at the arc length `length` (default 0.95 m, within the
-reach of the 6 x 185 mm = 1.11 m body, so the tip can reach the end with the base stroke).
+here each is shifted so its first point is the origin, rotated so its tangent there is +x (the
+rotation that turns the tangent onto +x about their common normal) and cut at the arc length
+`length` (default 0.95 m, within the reach of the 6 x 185 mm = 1.11 m body, so the tip can
+reach the end within the base stroke). The conic helix starts at t = 2.6, the others at t = 0.
 """
 
 import math
