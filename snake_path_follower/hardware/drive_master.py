@@ -81,6 +81,7 @@ class Snapshot:
     joint_velocities: np.ndarray
     feed: float
     feed_velocity: float
+    sample_time: Optional[float]  # monotonic time of the newest encoder sample
     sync_running: bool
     send_errors: int
     last_send_error: str
@@ -127,6 +128,7 @@ class DriveMaster:
         if self._bus is None:
             self._bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate)
         self.network = canopen.Network(self._bus)
+        self.network.NOTIFIER_CYCLE = 0.1  # receive timeout: bounds the time stop() takes
         for drive in c.drives:
             node = canopen.RemoteNode(drive.node_id, ol.drive_dictionary(drive.node_id))
             node.sdo.RESPONSE_TIMEOUT = c.sdo_timeout
@@ -492,6 +494,7 @@ class DriveMaster:
             feed_dt = ((feed_drive.pdo_time - feed_drive.previous_pdo_time)
                        if feed_drive.previous_pdo_time is not None else None)
             zero, sign = self._encoder_zero.copy(), self._encoder_sign
+            times = [e.pdo_time for e in self.encoders if e.pdo_time is not None]
         scale = 1.0 / self.config.encoder_counts_per_rad
         joints = sign * (raw - zero) * scale
         with np.errstate(invalid='ignore', divide='ignore'):
@@ -508,6 +511,7 @@ class DriveMaster:
             time=now, nodes=nodes, drive_state=states, goal=goal,
             motion_allowed=self._motion_was_allowed, hold_reason=self._hold_reason,
             joint_positions=joints, joint_velocities=velocities, feed=feed,
-            feed_velocity=feed_velocity, sync_running=self._sync_running,
+            feed_velocity=feed_velocity, sample_time=max(times) if times else None,
+            sync_running=self._sync_running,
             send_errors=self._send_errors, last_send_error=self._last_send_error,
             setpoints=self.generator.status(now))

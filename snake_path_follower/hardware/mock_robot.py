@@ -52,6 +52,7 @@ class MockRobot:
         self.bus = bus or can.Bus(interface=interface, channel=channel or config.channel,
                                   receive_own_messages=False)
         self.network = canopen.Network(self.bus)
+        self.network.NOTIFIER_CYCLE = 0.1
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.dt = config.control_period

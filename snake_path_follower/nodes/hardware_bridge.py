@@ -4,7 +4,8 @@ Hardware bridge: planner commands -> CiA 402 cable and feed drives over CANopen,
 A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side has no ROS):
     subscribes  joint_commands (JointState joint_<i>_pitch/_yaw), feed_command (JointState feed)
     publishes   joint_states (JointState: measured joints from the encoders, feed from its drive,
-                with velocities) every `joint_states_period` (50 ms);
+                with velocities) every `joint_states_period` (50 ms), stamped when published
+                (the encoder sample it carries is at most one encoder period older);
                 diagnostics (DiagnosticArray): `hardware_bridge: bridge`, then one status per
                 drive and encoder (ok / stale / fault), at once on every change and every
                 `diagnostics_period`
