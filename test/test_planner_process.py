@@ -10,7 +10,7 @@ import numpy as np
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, wait_for
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
-from test_planner_node import bending, path_msg, s_bend_points
+from test_planner_node import bending, offline_run, path_msg, s_bend_points
 import yaml
 
 DEADLINE = 30.0
@@ -55,7 +55,9 @@ def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
         positions = np.array([m.position for m in joints.messages])
         assert len(positions) == int(status['steps']) > 150
         assert np.all(bending(positions) <= math.radians(30.0) + 1e-9)
-        assert abs(feed.last().position[0] - 0.942) < 0.01
+        expected, _ = offline_run(s_bend_points())
+        np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+        assert feed.last().position[0] == expected[-1, -1]
         print(f'\nprocess: in-node latency {status["first_command_latency_ms"]} ms, compute '
               f'per step max {status["max_compute_time_ms"]} ms')
         response = ros.call(Trigger, 'planner/retract')

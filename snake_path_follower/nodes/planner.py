@@ -111,6 +111,7 @@ class Planner(Node):
             self.declare_parameter(name, default, descriptor)
         # Raises ConfigError (caught in main) when the values given at start cannot be used.
         self._session = PlannerSession(self._config_from_parameters())
+        self._session.warm_up()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._step_group = MutuallyExclusiveCallbackGroup()

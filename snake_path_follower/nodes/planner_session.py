@@ -274,6 +274,23 @@ class PlannerSession:
         self._body = np.asarray(self._model.straight_points(0.0), dtype=float)
         self._tip_arc_length = 0.0
 
+    def warm_up(self):
+        """Run a short path through a throwaway session, so the first real path starts fast.
+
+        The first call of the core's code paths costs several milliseconds (first use of
+        numpy routines, caches); paying that at start keeps it out of the first command.
+        """
+        session = PlannerSession(self._config, self._clock)
+        line = np.zeros((3, 3))
+        line[:, 0] = [0.0, 0.5 * min(self._config.link_lengths), min(self._config.link_lengths)]
+        bend = line.copy()
+        bend[2, 1] = 0.5 * line[2, 0]
+        for points in (line, bend):
+            session.submit_path(points, emit=lambda command: None)
+            for _ in range(2):
+                session.step()
+        session.status()
+
     # ---------------------------------------------------------------- paths
 
     def submit_path(self, points, emit=None):
