@@ -61,8 +61,8 @@ def _quaternion_from_x_to(direction):
 class PathPublisher(Node):
     """Publishes one path, latched or periodically, from a scenario or a file."""
 
-    def __init__(self):
-        super().__init__('path_publisher')
+    def __init__(self, **kwargs):
+        super().__init__('path_publisher', **kwargs)
         self.declare_parameter('scenario', 's_bend', ParameterDescriptor(
             description='built-in path: s_bend, conic_helix, sinusoid or second_helix'))
         self.declare_parameter('path_file', '', ParameterDescriptor(

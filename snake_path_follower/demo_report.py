@@ -1,0 +1,243 @@
+"""
+What the demo measured, as figures and plots (numpy and matplotlib, no ROS).
+
+A run is a set of time series taken off the topics: the planner's commands (`joint_commands`,
+`feed_command`), the bridge's measured `joint_states`, and the planner's per-step compute time.
+`summarise` turns them into the figures the demo prints and writes to summary.json; `plot_*`
+draw the paper's kind of figures (body envelope over the path, joint angles and velocities,
+commanded against measured).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from snake_path_follower.core import forward_kinematics, TargetPath
+
+
+@dataclass
+class Series:
+    """Samples of one JointState topic: times (s from the start), positions, velocities."""
+
+    names: list = field(default_factory=list)
+    times: list = field(default_factory=list)
+    positions: list = field(default_factory=list)
+    velocities: list = field(default_factory=list)
+
+    def append(self, time, names, positions, velocities):
+        if not self.names:
+            self.names = list(names)
+        if list(names) != self.names or len(positions) != len(self.names):
+            return  # a message of another layout (never expected): keep the series consistent
+        self.times.append(time)
+        self.positions.append(list(positions))
+        self.velocities.append(list(velocities) if len(velocities) == len(positions)
+                               else [np.nan] * len(positions))
+
+    def arrays(self):
+        """Return times (k,), positions (k, m), velocities (k, m) as arrays."""
+        width = len(self.names)
+        return (np.asarray(self.times, dtype=float),
+                np.asarray(self.positions, dtype=float).reshape(-1, width),
+                np.asarray(self.velocities, dtype=float).reshape(-1, width))
+
+
+def split_joint_angles(names, positions):
+    """Return (pitch, yaw) arrays (k, n) from columns named joint_<i>_pitch / joint_<i>_yaw."""
+    count = sum(1 for name in names if name.endswith('_pitch'))
+    pitch_cols = [names.index(f'joint_{i}_pitch') for i in range(1, count + 1)]
+    yaw_cols = [names.index(f'joint_{i}_yaw') for i in range(1, count + 1)]
+    return positions[:, pitch_cols], positions[:, yaw_cols]
+
+
+def body_points(feed, pitch, yaw, link_lengths):
+    """Joint points of every sample (k, n + 1, 3) by forward kinematics."""
+    return np.array([forward_kinematics(d, p, y, link_lengths)
+                     for d, p, y in zip(feed, pitch, yaw)])
+
+
+def deviation_from(path, bodies, samples_per_link=8):
+    """Max distance of the tips and of all body points (along the links) from `path`, in m."""
+    fractions = np.linspace(0.0, 1.0, samples_per_link + 1)
+    tip = max((path.distance_to(body[-1]) for body in bodies), default=0.0)
+    body = 0.0
+    for joints in bodies:
+        inside = joints[:-1, None, :] + fractions[None, :, None] * np.diff(joints, axis=0)[:, None]
+        body = max(body, max(path.distance_to(point) for point in inside.reshape(-1, 3)))
+    return tip, body
+
+
+def summarise(commands, feed_commands, measured, compute_ms, ideal_points, link_lengths,
+              joint_limit, reached_done, wall_time):
+    """Return the demo's figures as a JSON-ready dict (angles in deg, lengths in mm)."""
+    ideal = TargetPath(ideal_with_feed_axis(ideal_points, sum(link_lengths)))
+    c_time, c_pos, c_vel = commands.arrays()
+    f_time, f_pos, _ = feed_commands.arrays()
+    m_time, m_pos, m_vel = measured.arrays()
+    c_pitch, c_yaw = split_joint_angles(commands.names, c_pos)
+    steps = min(len(c_time), len(f_time))
+    bodies = body_points(f_pos[:steps, 0], c_pitch[:steps], c_yaw[:steps], link_lengths)
+    tip_dev, body_dev = deviation_from(ideal, bodies)
+    commanded_bend = max_bending(c_pitch, c_yaw)
+    summary = {
+        'reached_done': bool(reached_done),
+        'steps': int(steps),
+        'wall_time_s': round(float(wall_time), 3),
+        'joint_limit_deg': round(float(np.degrees(joint_limit)), 4),
+        'max_commanded_bending_deg': round(float(np.degrees(commanded_bend)), 4),
+        'tip_deviation_mm': round(tip_dev * 1e3, 4),
+        'body_deviation_mm': round(body_dev * 1e3, 3),
+        'planner_compute_ms_mean': _rounded(np.mean(compute_ms) if compute_ms else None),
+        'planner_compute_ms_max': _rounded(np.max(compute_ms) if compute_ms else None),
+    }
+    # The encoders are judged while the snake moves: before the first command the three
+    # processes are still starting up and share the CPU with discovery.
+    moving = (m_time >= c_time[0]) & (m_time <= c_time[-1] + 1.0) if len(c_time) else m_time < 0
+    if np.any(moving):
+        m_pitch, m_yaw = split_joint_angles(measured.names, m_pos[moving])
+        periods = np.diff(m_time[moving]) * 1e3
+        summary.update({
+            'max_measured_bending_deg': round(float(np.degrees(max_bending(m_pitch, m_yaw))), 4),
+            'encoder_period_ms_mean': _rounded(np.mean(periods) if len(periods) else None),
+            'encoder_period_jitter_ms_p99': _rounded(
+                np.percentile(np.abs(periods - 50.0), 99) if len(periods) else None),
+            'tracking_error_deg_max': _rounded(np.degrees(tracking_error(
+                c_time, c_pos, commands.names, m_time[moving], m_pos[moving], measured.names))),
+        })
+    limit_margin = np.radians(1e-6)
+    summary['within_limits'] = bool(
+        commanded_bend <= joint_limit + limit_margin
+        and np.radians(summary.get('max_measured_bending_deg', 0.0)) <= joint_limit + 1e-3)
+    summary['ok'] = bool(summary['reached_done'] and summary['within_limits'] and steps > 0)
+    return summary
+
+
+def ideal_with_feed_axis(points, body_length):
+    """Return the ideal path with the feed axis behind the entry point (where the body starts)."""
+    points = np.asarray(points, dtype=float)
+    behind = np.array([[-body_length - 1.0, 0.0, 0.0]])
+    return np.vstack([behind, points]) if np.linalg.norm(points[0]) < 1e-9 else points
+
+
+def max_bending(pitch, yaw):
+    """Largest bending angle (rad) over all samples and joints."""
+    bending = np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+    bending = bending[np.isfinite(bending)]  # joints without a reading yet are NaN
+    return float(np.max(bending)) if bending.size else 0.0
+
+
+def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names, step_period=None):
+    """
+    Largest |measured - commanded| (rad) once the motion has started, commands interpolated.
+
+    A command is the arrangement to reach one step period after it is sent, so the commanded
+    trajectory is shifted by one step period before it is compared with the measurement.
+    """
+    if len(c_time) < 2 or len(m_time) == 0:
+        return float('nan')
+    shift = step_period if step_period is not None else float(np.median(np.diff(c_time)))
+    target_time = c_time + shift
+    inside = (m_time >= target_time[0]) & (m_time <= target_time[-1])
+    if not np.any(inside):
+        return float('nan')
+    errors = []
+    for column, name in enumerate(c_names):
+        if name not in m_names:
+            continue
+        commanded = np.interp(m_time[inside], target_time, c_pos[:, column])
+        error = np.abs(m_pos[inside, m_names.index(name)] - commanded)
+        if np.any(np.isfinite(error)):
+            errors.append(np.nanmax(error))
+    return float(max(errors)) if errors else float('nan')
+
+
+def _rounded(value, digits=3):
+    if value is None or not np.isfinite(value):
+        return None
+    return round(float(value), digits)
+
+
+def plot_envelope(filename, ideal_points, bodies, measured_bodies=(), title=''):
+    """Draw every commanded body pose over the path (the paper's Figures 13-14)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+
+    ideal_mm = np.asarray(ideal_points) * 1e3
+    planar = np.ptp(ideal_mm[:, 2]) < 1e-6 and all(
+        np.ptp(np.asarray(body)[:, 2]) < 1e-6 for body in bodies)
+    figure = pyplot.figure(figsize=(9, 7), dpi=110)
+    axes = figure.add_subplot(111) if planar else figure.add_subplot(111, projection='3d')
+
+    def draw(points, **style):
+        points = np.asarray(points) * 1e3
+        if planar:
+            return axes.plot(points[:, 0], points[:, 1], **style)
+        return axes.plot(points[:, 0], points[:, 1], points[:, 2], **style)
+
+    for index, body in enumerate(bodies):
+        draw(body, color='tab:blue', alpha=0.25, linewidth=0.8,
+             label='commanded body (every step)' if index == 0 else None)
+    for index, body in enumerate(measured_bodies):
+        draw(body, color='tab:orange', alpha=0.5, linewidth=0.8,
+             label='measured body (encoders)' if index == 0 else None)
+    if len(bodies):
+        last = np.asarray(bodies[-1])
+        draw(last, color='tab:blue', marker='o', markersize=4, linewidth=2.0,
+             label='final pose, joints')
+    draw(np.asarray(ideal_points), color='black', linewidth=1.8, label='desired path')
+    axes.set_xlabel('x (mm)')
+    axes.set_ylabel('y (mm)')
+    if planar:
+        axes.set_aspect('equal')
+        axes.grid(True, alpha=0.3)
+    else:
+        axes.set_zlabel('z (mm)')
+    axes.set_title(title or 'Body envelope over the path')
+    axes.legend(loc='best')
+    figure.tight_layout()
+    figure.savefig(filename)
+    pyplot.close(figure)
+
+
+def plot_joints(filename, commands, measured, title=''):
+    """Joint angles and velocities over time, commanded against measured (Figures 18-19)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib import pyplot
+    from matplotlib.lines import Line2D
+
+    c_time, c_pos, c_vel = commands.arrays()
+    m_time, m_pos, m_vel = measured.arrays()
+    figure, grid = pyplot.subplots(2, 2, figsize=(13, 8), dpi=110, sharex=True)
+    colours = pyplot.get_cmap('tab10')
+    count = sum(1 for name in commands.names if name.endswith('_pitch'))
+    for column, axis_name in enumerate(('pitch', 'yaw')):
+        for joint in range(1, count + 1):
+            name = f'joint_{joint}_{axis_name}'
+            colour = colours((joint - 1) % 10)
+            i = commands.names.index(name)
+            grid[0, column].plot(c_time, np.degrees(c_pos[:, i]), color=colour, linewidth=1.4)
+            grid[1, column].plot(c_time, np.degrees(c_vel[:, i]), color=colour, linewidth=1.4)
+            if name in measured.names:
+                j = measured.names.index(name)
+                grid[0, column].plot(m_time, np.degrees(m_pos[:, j]), color=colour,
+                                     linestyle='--', linewidth=1.0)
+                grid[1, column].plot(m_time, np.degrees(m_vel[:, j]), color=colour,
+                                     linestyle='--', linewidth=1.0)
+        grid[0, column].set_title(f'{axis_name} angles')
+        grid[0, column].set_ylabel(f'{axis_name} (deg)')
+        grid[1, column].set_title(f'{axis_name} velocities')
+        grid[1, column].set_ylabel(f'{axis_name} rate (deg/s)')
+        grid[1, column].set_xlabel('time (s)')
+        for axes in grid[:, column]:
+            axes.grid(True, alpha=0.3)
+    handles = [Line2D([], [], color=colours((j - 1) % 10), label=f'joint {j}')
+               for j in range(1, count + 1)]
+    handles += [Line2D([], [], color='grey', label='commanded (planner)'),
+                Line2D([], [], color='grey', linestyle='--', label='measured (encoders)')]
+    figure.suptitle(title or 'Joint angles and velocities', y=0.985)
+    figure.legend(handles=handles, loc='upper center', bbox_to_anchor=(0.5, 0.955),
+                  ncol=min(len(handles), 8), frameon=False)
+    figure.tight_layout(rect=(0, 0, 1, 0.91))
+    figure.savefig(filename)
+    pyplot.close(figure)
