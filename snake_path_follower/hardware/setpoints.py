@@ -6,8 +6,8 @@ at that point) starts a cubic Hermite segment from the current setpoint state (p
 velocity) to the command, lasting one command period; the period is taken from the stamps of
 consecutive commands (arrival times where stamps do not help; `step_period` before the second
 command). Setpoint position and velocity therefore stay continuous from one command to the
-next. When a segment ends before the next command arrives the setpoint holds its end position;
-after `command_timeout` without commands it is reported as a hold.
+next. When the next command is late the setpoint goes on with the commanded velocity for half
+a period more, then holds; after `command_timeout` without commands it is reported as a hold.
 
 Clamping (every clamp is counted and reported, never silent):
 - a command beyond the cone joint limit is pulled back radially (in pitch/yaw) onto the limit;
@@ -90,11 +90,17 @@ def clamp_to_cone(pitch, yaw, limits):
 
 
 class HermiteSegment:
-    """Cubic Hermite from (p0, v0) at t0 to (p1, v1) at t0 + duration; holds p1 after."""
+    """
+    Cubic Hermite from (p0, v0) at t0 to (p1, v1) at t0 + duration.
 
-    def __init__(self, t0, duration, p0, v0, p1, v1):
+    After the end it goes on with v1 for `overrun` (a fraction of the duration, so that a next
+    command arriving a little late does not stop and restart the motion), then holds.
+    """
+
+    def __init__(self, t0, duration, p0, v0, p1, v1, overrun=0.5):
         self.t0 = t0
         self.duration = duration
+        self.overrun = overrun
         self.p0, self.v0, self.p1, self.v1 = (np.array(a, dtype=float)
                                               for a in (p0, v0, p1, v1))
 
@@ -102,7 +108,9 @@ class HermiteSegment:
         """Return (position, velocity) at time t."""
         s = (t - self.t0) / self.duration
         if s >= 1.0:
-            return self.p1.copy(), np.zeros_like(self.p1)
+            if s < 1.0 + self.overrun:
+                return self.p1 + self.v1 * (t - self.t0 - self.duration), self.v1.copy()
+            return self.p1 + self.v1 * self.overrun * self.duration, np.zeros_like(self.p1)
         s = max(s, 0.0)
         h = self.duration
         s2, s3 = s * s, s * s * s
@@ -162,6 +170,7 @@ class SetpointGenerator:
         drive_limits = config.drive_limits()
         self.min_counts, self.max_counts = drive_limits.min_counts, drive_limits.max_counts
         self._lock = threading.Lock()
+        self._last_step = None
         self._joints = _CommandStream(config.step_period, config.command_timeout)
         self._feed = _CommandStream(config.step_period, config.command_timeout)
         self.position = np.zeros(2 * self.n)  # joint setpoint, planner order
@@ -201,8 +210,9 @@ class SetpointGenerator:
                     velocity[2 * j:2 * j + 2] = 0.0
             target = np.empty_like(position)
             target[0::2], target[1::2] = pitch, yaw
-            stream.segment = HermiteSegment(now, period, self.position, self.velocity,
-                                            target, velocity)
+            start = self._segment_start(now)
+            stream.segment = HermiteSegment(start, now + period - start, self.position,
+                                            self.velocity, target, velocity)
             stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
 
     def command_feed(self, position, velocity=None, stamp=None, now=None):
@@ -219,9 +229,15 @@ class SetpointGenerator:
                 self._report('feed_travel', f'feed command {position:.4f} m beyond the feed '
                              f'travel {self.feed_travel}: clamped', now)
                 velocity = 0.0
-            stream.segment = HermiteSegment(now, period, [self.feed], [self.feed_velocity],
-                                            [target], [float(velocity)])
+            start = self._segment_start(now)
+            stream.segment = HermiteSegment(start, now + period - start, [self.feed],
+                                            [self.feed_velocity], [target], [float(velocity)])
             stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
+
+    def _segment_start(self, now):
+        """Start a segment where the setpoint state is: at the last step (not later)."""
+        last = self._last_step
+        return last if last is not None and now - self.dt <= last <= now else now
 
     # --- control thread ------------------------------------------------------------------
     def reset_from_counts(self, counts):
@@ -257,6 +273,7 @@ class SetpointGenerator:
         with self._lock:
             self._step_joints(now)
             self._step_feed(now)
+            self._last_step = now
             return self.counts()
 
     def counts(self):
