@@ -24,6 +24,7 @@ from visualization_msgs.msg import MarkerArray
 LIMIT = math.radians(30.0)
 STEP_PERIOD = 0.01
 DEADLINE = 20.0
+DEEP = 1000  # keep every command even when the test's executor falls behind
 
 
 def path_msg(points, frame_id='snake_base'):
@@ -51,9 +52,9 @@ class Rig:
         self.node = ros.add_node(Planner(
             context=ros.context,
             parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()]))
-        self.joints = ros.record(JointState, 'joint_commands')
-        self.feed = ros.record(JointState, 'feed_command')
-        self.diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+        self.joints = ros.record(JointState, 'joint_commands', DEEP)
+        self.feed = ros.record(JointState, 'feed_command', DEEP)
+        self.diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
         self.markers = ros.record(MarkerArray, 'planner/markers')
         self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
         ros.wait_for_subscribers(self.paths)

@@ -14,6 +14,7 @@ from test_planner_node import bending, offline_run, path_msg, s_bend_points
 import yaml
 
 DEADLINE = 30.0
+DEEP = 1000  # keep every command even when the test's executor falls behind
 
 
 def planner_status(recording, name='planner: planner'):
@@ -38,9 +39,9 @@ def test_installed_config_holds_every_parameter_with_the_paper_defaults():
 
 
 def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
-    joints = ros.record(JointState, 'joint_commands')
-    feed = ros.record(JointState, 'feed_command')
-    diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+    joints = ros.record(JointState, 'joint_commands', DEEP)
+    feed = ros.record(JointState, 'feed_command', DEEP)
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
     paths = ros.publisher(Path, 'path', LATCHED_PATH)
     with NodeProcess('planner', params_files=[installed_config('planner.yaml')],
                      parameters={'step_period': 0.01}) as planner:

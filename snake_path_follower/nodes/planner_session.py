@@ -275,7 +275,8 @@ class PlannerSession:
         self._tip_arc_length = 0.0
 
     def warm_up(self):
-        """Run a short path through a throwaway session, so the first real path starts fast.
+        """
+        Run a short path through a throwaway session, so the first real path starts fast.
 
         The first call of the core's code paths costs several milliseconds (first use of
         numpy routines, caches); paying that at start keeps it out of the first command.
