@@ -1,0 +1,240 @@
+"""
+Speed and accuracy of the core path follower, and of the SQP baseline on the same feed.
+
+Every run starts with the body straight on the feed axis and the tip at the path's start and
+feeds by one sampling interval per step (the paper's set-up) until the follower stops. Only
+`PathFollower.step` is timed (time.perf_counter, after a warm-up run); the deviations are
+measured afterwards against the scenario's dense ideal path (metrics.PathDistance).
+"""
+
+import math
+import time
+
+import numpy as np
+
+from snake_path_follower.bench.metrics import deviation_summary, PathDistance, time_summary
+from snake_path_follower.core import PathFollower, scenarios, SnakeModel
+
+# The paper's manipulator and its S-bend set-up (doc: shared/notes/paper-targets.md).
+LINK_LENGTH = 0.185
+N_SECTIONS = 6
+JOINT_LIMIT = math.radians(30.0)
+TOLERANCE = math.radians(0.01)
+INTERVAL = 0.005
+SCENARIO_NAMES = ('s_bend', 'conic_helix')
+INTERPOLATIONS = ('triangle', 'proportional')
+
+
+class Scenario:
+    """A benchmark case: the dense ideal path, the snake, and the sampling interval."""
+
+    def __init__(self, name, dense, link_lengths, joint_limit, interval):
+        """Bundle the case; the target points are the dense path resampled at `interval`."""
+        self.name = name
+        self.dense = dense
+        self.model = SnakeModel(np.asarray(link_lengths, dtype=float), joint_limit)
+        self.link_lengths = np.asarray(link_lengths, dtype=float)
+        self.joint_limit = joint_limit
+        self.interval = interval
+        self.targets = dense.resample(interval)
+        self._distance = None
+
+    @property
+    def distance(self):
+        """Distance from the dense path plus the feed axis (built on first use)."""
+        if self._distance is None:
+            behind = 2.0 * float(np.sum(self.link_lengths)) + 0.1
+            self._distance = PathDistance(np.asarray(self.dense.points), behind)
+        return self._distance
+
+
+def paper_scenario(name, interval=INTERVAL):
+    """Return the paper's 6 x 185 mm snake, 30 deg limits, on one of the core's ideal paths."""
+    dense = scenarios.SCENARIOS[name]()
+    return Scenario(name, dense, [LINK_LENGTH] * N_SECTIONS, JOINT_LIMIT, interval)
+
+
+def scaled_s_bend(n_sections, binding=False, interval=INTERVAL):
+    """
+    Return an S-bend sized for an n-section snake of 185 mm links.
+
+    gentle (default): radius 75 mm * n (450 mm for 6 sections), the 30 deg limit: every joint
+        of the unlimited body bends by 2 asin(L / 2R) = 23.7 deg, so the limits are checked
+        every step but never bind, and the path fits the snake's reach for every n.
+    binding: the paper's S-bend scaled by n / 6 with the limit scaled as 30 deg * 6 / n, so
+        the limits bind as they do in the paper's case (the repositioning iterations are then
+        part of the cost).
+    """
+    if binding:
+        scale = n_sections / N_SECTIONS
+        dense = scenarios.s_bend(radius=scenarios.S_BEND_RADIUS * scale)
+        return Scenario(f's_bend x{scale:g}, limit / {scale:g}', dense,
+                        [LINK_LENGTH] * n_sections, JOINT_LIMIT / scale, interval)
+    radius = 0.075 * n_sections
+    return Scenario(f's_bend R={radius:g}', scenarios.s_bend(radius=radius),
+                    [LINK_LENGTH] * n_sections, JOINT_LIMIT, interval)
+
+
+def run_follower(scenario, *, interpolation='triangle', use_joint_limits=True, repeats=1,
+                 max_steps=None, time_budget_s=None, warmup=True, own_deviation=False):
+    """
+    Feed the follower along the scenario; return (figures dict, base displacements, points).
+
+    repeats: timed runs whose step times are pooled (the points are from the last one).
+    max_steps / time_budget_s: stop a run early (then `complete` is False in the figures).
+    own_deviation: also read the follower's own tip deviation (measured lazily, untimed).
+    """
+    def new_follower():
+        return PathFollower(scenario.model, scenario.targets, interpolation=interpolation,
+                            use_joint_limits=use_joint_limits, tolerance=TOLERANCE,
+                            reference=scenario.dense)
+
+    limit_steps = max_steps if max_steps is not None else 10 ** 9
+    if warmup:
+        # One untimed run of the same case (caches, branch predictors, lazy imports).
+        follower = new_follower()
+        warm_started = time.perf_counter()
+        for _ in range(limit_steps):
+            if follower.done or (time_budget_s is not None
+                                 and time.perf_counter() - warm_started > time_budget_s):
+                break
+            follower.step(scenario.interval)
+    step_times = []
+    for _ in range(max(1, repeats)):
+        follower = new_follower()
+        feed = []
+        points = []
+        iterations = []
+        converged = []
+        own_tip = []
+        started = time.perf_counter()
+        while not follower.done and len(feed) < limit_steps:
+            before = time.perf_counter()
+            arrangement = follower.step(scenario.interval)
+            step_times.append(time.perf_counter() - before)
+            feed.append(arrangement.base_displacement)
+            points.append(np.array(arrangement.points, dtype=float))
+            iterations.append(int(arrangement.iterations))
+            converged.append(bool(arrangement.converged))
+            if own_deviation:
+                own_tip.append(float(arrangement.tip_deviation))
+            if time_budget_s is not None and time.perf_counter() - started > time_budget_s:
+                break
+    figures = {
+        'scenario': scenario.name,
+        'n_sections': int(len(scenario.link_lengths)),
+        'target_points': int(len(scenario.targets.points)),
+        'interpolation': interpolation,
+        'joint_limits': bool(use_joint_limits),
+        'steps': len(feed),
+        'complete': bool(follower.done),
+        'stop_reason': str(follower.stop_reason),
+        'time_per_step': time_summary(step_times),
+        'iterations_total': int(sum(iterations)),
+        'iterations_max': int(max(iterations, default=0)),
+        'all_converged': bool(all(converged)),
+        'follower_tip_deviation_max_mm': 1e3 * max(own_tip) if own_tip else None,
+    }
+    return figures, feed, points
+
+
+def run_sqp(scenario, feed, *, gradients='analytic', max_steps=None, use_joint_limits=True):
+    """Run the SQP baseline through the same base displacements; return its figures dict."""
+    from snake_path_follower.bench.sqp_baseline import SqpFollower
+
+    sqp = SqpFollower(scenario.link_lengths, scenario.joint_limit,
+                      np.asarray(scenario.targets.points), gradients=gradients,
+                      use_joint_limits=use_joint_limits)
+    steps = feed if max_steps is None else feed[:max_steps]
+    # Warm-up on a copy, so that the timed run starts from the straight body as ours does.
+    warm = SqpFollower(scenario.link_lengths, scenario.joint_limit,
+                       np.asarray(scenario.targets.points), gradients=gradients,
+                       use_joint_limits=use_joint_limits)
+    for base in steps[:3]:
+        warm.step(base)
+    step_times = []
+    points = []
+    iterations = []
+    failures = 0
+    for base in steps:
+        before = time.perf_counter()
+        result = sqp.step(base)
+        step_times.append(time.perf_counter() - before)
+        points.append(result.points)
+        iterations.append(result.iterations)
+        failures += 0 if result.success else 1
+    figures = {
+        'method': f'SQP (SLSQP, {gradients} gradients)',
+        'scenario': scenario.name,
+        'gradients': gradients,
+        'joint_limits': bool(use_joint_limits),
+        'steps': len(steps),
+        'complete': len(steps) == len(feed),
+        'time_per_step': time_summary(step_times),
+        'iterations_total': int(sum(iterations)),
+        'iterations_max': int(max(iterations, default=0)),
+        'failed_solves': int(failures),
+    }
+    figures.update(deviation_summary(scenario.distance, points))
+    return figures
+
+
+def core_suite(scenario_names=SCENARIO_NAMES, interpolations=INTERPOLATIONS, repeats=3,
+               max_steps=None):
+    """Every scenario x limits on/off x interpolation; returns (rows, feeds of limited runs)."""
+    rows = []
+    feeds = {}
+    for name in scenario_names:
+        scenario = paper_scenario(name)
+        for use_limits in (True, False):
+            for interpolation in interpolations:
+                figures, feed, points = run_follower(
+                    scenario, interpolation=interpolation, use_joint_limits=use_limits,
+                    repeats=repeats, max_steps=max_steps, own_deviation=True)
+                figures.update(deviation_summary(scenario.distance, points))
+                rows.append(figures)
+                if use_limits and interpolation == interpolations[0]:
+                    feeds[name] = (scenario, feed)
+    return rows, feeds
+
+
+def baseline_suite(core_rows, feeds, gradients=('analytic', 'numeric'), max_steps=None):
+    """SQP on the same feed as our limited runs; speed-up and accuracy ratios in the same run."""
+    comparisons = []
+    sqp_rows = []
+    for name, (scenario, feed) in feeds.items():
+        ours = _find(core_rows, name, True)
+        plain = _find(core_rows, name, False)
+        for kind in gradients:
+            sqp = run_sqp(scenario, feed, gradients=kind, max_steps=max_steps)
+            sqp_rows.append(sqp)
+            comparisons.append({
+                'scenario': name,
+                'baseline': sqp['method'],
+                'ours': f"PF with limits ({ours['interpolation']})",
+                'speedup': _ratio(sqp['time_per_step']['median_ms'],
+                                  ours['time_per_step']['median_ms']),
+                'tip_accuracy_ratio': _ratio(sqp['tip_deviation_max_mm'],
+                                             ours['tip_deviation_max_mm']),
+                'envelope_ratio': _ratio(sqp['body_deviation_max_mm'],
+                                         ours['body_deviation_max_mm']),
+                'plain_time_median_ms': plain['time_per_step']['median_ms'],
+                'limits_overhead': _ratio(ours['time_per_step']['median_ms'],
+                                          plain['time_per_step']['median_ms']),
+            })
+    return sqp_rows, comparisons
+
+
+def _find(rows, scenario, limits):
+    """Return the first core row of a scenario with/without limits."""
+    for row in rows:
+        if row['scenario'] == scenario and row['joint_limits'] == limits:
+            return row
+    raise KeyError(f'no core row for {scenario} limits={limits}')
+
+
+def _ratio(numerator, denominator):
+    """Return numerator / denominator; None if either is missing or the denominator is 0."""
+    if numerator is None or denominator is None or not denominator > 0.0:
+        return None
+    return float(numerator) / float(denominator)

@@ -1,0 +1,169 @@
+"""Plain-text tables of the benchmark results, and the targets they are judged against."""
+
+
+def _cell(value, digits=3):
+    """Format one table cell: floats to about `digits` significant places, None as '-'."""
+    if value is None:
+        return '-'
+    if isinstance(value, bool):
+        return 'yes' if value else 'no'
+    if isinstance(value, float):
+        if value != value:  # NaN
+            return 'nan'
+        if value == 0.0:
+            return '0'
+        magnitude = abs(value)
+        if magnitude >= 1e5 or magnitude < 1e-4:
+            return f'{value:.{digits - 1}e}'
+        if magnitude >= 100:
+            return f'{value:.0f}'
+        if magnitude >= 10:
+            return f'{value:.1f}'
+        if magnitude >= 1:
+            return f'{value:.2f}'
+        return f'{value:.{digits}g}'
+    return str(value)
+
+
+def table(title, headers, rows):
+    """Render rows (lists of values) under headers as an aligned text table."""
+    cells = [[_cell(v) for v in row] for row in rows]
+    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(headers)]
+    lines = [title, '  '.join(h.ljust(w) for h, w in zip(headers, widths)),
+             '  '.join('-' * w for w in widths)]
+    for row in cells:
+        lines.append('  '.join(c.rjust(w) if i else c.ljust(w)
+                               for i, (c, w) in enumerate(zip(row, widths))))
+    return '\n'.join(lines)
+
+
+def _get(mapping, *keys):
+    """Nested lookup that gives None for anything missing."""
+    for key in keys:
+        if not isinstance(mapping, dict) or key not in mapping:
+            return None
+        mapping = mapping[key]
+    return mapping
+
+
+def evaluate_targets(results):
+    """Judge the issue's targets: [{name, target, measured, unit, passed}], passed None = n/a."""
+    targets = []
+
+    def add(name, target, measured, unit, passed):
+        targets.append({'name': name, 'target': target, 'measured': measured, 'unit': unit,
+                        'passed': None if measured is None else bool(passed(measured))})
+
+    s_bend = next((r for r in results.get('core', []) if r['scenario'] == 's_bend'
+                   and r['joint_limits'] and r['interpolation'] == 'triangle'), None)
+    add('S-bend with limits (triangle): time per step, median', '<= 0.1 ms (aim 0.05)',
+        _get(s_bend, 'time_per_step', 'median_ms'), 'ms', lambda v: v <= 0.1)
+    for comparison in results.get('comparisons', []):
+        if comparison['scenario'] != 's_bend':
+            continue
+        add(f"S-bend: speed-up vs {comparison['baseline']}", '>= 1000 x',
+            comparison['speedup'], 'x', lambda v: v >= 1000.0)
+        add(f"S-bend: tip deviation, {comparison['baseline']} / ours", '>= 10 x',
+            comparison['tip_accuracy_ratio'], 'x', lambda v: v >= 10.0)
+    add('cost per step, 200 to 20 000 target points (max / min median)', '<= 1.3 x',
+        _get(results, 'scaling', 'points_spread'), 'x', lambda v: v <= 1.3)
+    add('cost per step against sections, gentle path, limits on (log-log slope)',
+        '<= 1 (linear; passes <= 1.1)',
+        _get(results, 'scaling', 'sections_exponent', 'gentle, limits'), '',
+        lambda v: v <= 1.1)
+    ros = results.get('ros_loop', {})
+    add('joint_states period, mean', '50 ms (+-0.5)', _get(ros, 'joint_states', 'mean_ms'),
+        'ms', lambda v: abs(v - 50.0) <= 0.5)
+    add('joint_states period, p99 jitter |period - 50 ms|', '<= 5 ms',
+        _get(ros, 'joint_states', 'p99_jitter_ms'), 'ms', lambda v: v <= 5.0)
+    add('Path -> first joint_commands latency, worst of the trials', '<= 20 ms',
+        _get(ros, 'path_latency', 'max_ms'), 'ms', lambda v: v <= 20.0)
+    return targets
+
+
+def render(results):
+    """All tables of a results dict as one string."""
+    parts = []
+    meta = results.get('meta', {})
+    parts.append('snake_path_follower benchmarks  ' + '  '.join(
+        f'{k}={v}' for k, v in meta.items()))
+    core_rows = results.get('core', [])
+    parts.append(table(
+        'Core: path follower, 6 x 185 mm, 30 deg limits, 5 mm targets, feed 5 mm / step '
+        '(deviations against the dense ideal path)',
+        ['scenario', 'interp', 'limits', 'steps', 'median ms', 'p95 ms', 'tip dev mm',
+         'envelope mm', 'max angle deg', 'iter total', 'iter max', 'converged'],
+        [[r['scenario'], r['interpolation'], r['joint_limits'], r['steps'],
+          r['time_per_step']['median_ms'], r['time_per_step']['p95_ms'],
+          r['tip_deviation_max_mm'], r['body_deviation_max_mm'], r['max_angle_deg'],
+          r['iterations_total'], r['iterations_max'], r['all_converged']]
+         for r in core_rows]))
+    sqp_rows = results.get('sqp', [])
+    if sqp_rows:
+        parts.append(table(
+            'Baseline: SQP per step (SLSQP, warm-started, same feed as ours)',
+            ['scenario', 'method', 'steps', 'median ms', 'p95 ms', 'tip dev mm', 'envelope mm',
+             'max angle deg', 'iter total', 'failed'],
+            [[r['scenario'], r['method'], r['steps'], r['time_per_step']['median_ms'],
+              r['time_per_step']['p95_ms'], r['tip_deviation_max_mm'],
+              r['body_deviation_max_mm'], r['max_angle_deg'], r['iterations_total'],
+              r['failed_solves']] for r in sqp_rows]))
+        parts.append(table(
+            'Ours against the baselines (same run)',
+            ['scenario', 'baseline', 'speed-up x', 'tip dev ratio x', 'envelope ratio x',
+             'plain PF median ms', 'limits cost x'],
+            [[c['scenario'], c['baseline'], c['speedup'], c['tip_accuracy_ratio'],
+              c['envelope_ratio'], c['plain_time_median_ms'], c['limits_overhead']]
+             for c in results.get('comparisons', [])]))
+    scaling = results.get('scaling', {})
+    if scaling.get('sections'):
+        exponents = scaling.get('sections_exponent', {})
+        parts.append(table(
+            'Scaling with sections: 185 mm links, 5 mm targets; log-log slope of the median: '
+            + ', '.join(f'{label} {_cell(value)}' for label, value in exponents.items()),
+            ['sections', 'case', 'path', 'targets', 'steps', 'complete', 'median ms', 'p95 ms',
+             'median us / section', 'iter total'],
+            [[r['n_sections'], r['case'], r['path'], r['target_points'], r['steps'],
+              r['complete'], r['median_ms'], r['p95_ms'],
+              None if r['median_ms'] is None else 1e3 * r['median_ms'] / r['n_sections'],
+              r['iterations_total']] for r in scaling['sections']]))
+    if scaling.get('points'):
+        parts.append(table(
+            'Scaling with target points: S-bend, 6 sections, limits, feed = interval; '
+            f"max/min median over 200..20000: {_cell(scaling.get('points_spread'))}",
+            ['points', 'interval mm', 'steps', 'complete', 'median ms', 'p95 ms', 'iter total'],
+            [[r['requested_points'], r['interval_mm'], r['steps'], r['complete'],
+              r['median_ms'], r['p95_ms'], r['iterations_total']]
+             for r in scaling['points']]))
+    ros = results.get('ros_loop', {})
+    if ros:
+        if ros.get('skipped'):
+            parts.append(f"ROS loop: skipped ({ros['skipped']})")
+        else:
+            rows = []
+            latency = ros.get('path_latency', {})
+            rows.append(['Path -> first joint_commands', latency.get('median_ms'),
+                         latency.get('max_ms'), f"{latency.get('trials')} trials"])
+            compute = ros.get('planner_compute', {})
+            rows.append(['planner compute per step', compute.get('median_ms'),
+                         compute.get('p95_ms'), compute.get('source')])
+            states = ros.get('joint_states', {})
+            rows.append(['joint_states period', states.get('mean_ms'), states.get('p99_ms'),
+                         f"p99 jitter {_cell(states.get('p99_jitter_ms'))} ms over "
+                         f"{_cell(states.get('duration_s'))} s, {states.get('samples')} msgs"])
+            can = ros.get('can', {})
+            rows.append(['CAN frames per control cycle', can.get('frames_per_cycle'), None,
+                         f"bus load {_cell(can.get('bus_load_percent'))} % at 1 Mbit/s "
+                         f"({can.get('source')})"])
+            rss = ros.get('peak_rss_mb', {})
+            rows.append(['peak RSS planner / bridge (MB)', rss.get('planner'),
+                         rss.get('hardware_bridge'), ''])
+            parts.append(table('ROS loop (real nodes, mock hardware)',
+                               ['figure', 'median / mean', 'p95 / p99 / max', 'notes'], rows))
+    targets = results.get('targets', [])
+    parts.append(table(
+        'Targets', ['target', 'wanted', 'measured', 'result'],
+        [[t['name'], t['target'],
+          None if t['measured'] is None else f"{_cell(t['measured'])} {t['unit']}".strip(),
+          {True: 'pass', False: 'MISS', None: 'n/a'}[t['passed']]] for t in targets]))
+    return '\n\n'.join(parts)

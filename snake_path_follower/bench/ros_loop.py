@@ -1,0 +1,399 @@
+"""
+The ROS loop, measured on the real nodes in mock mode.
+
+    path_latency      a Path published (latched, as path_publisher does) -> the planner's first
+                      joint_commands for it, wall clock in this process (one host, one clock);
+                      repeated with fresh planners, the bridge left running
+    planner_compute   the planner's own time per step, from its diagnostics
+                      (compute_time_ms / max_compute_time_ms)
+    joint_states      period of the bridge's joint_states (arrival times here) over
+                      `duration_s`: mean, p99, and p99 of |period - nominal|
+    can               frames per control cycle and bus load at 1 Mbit/s: the bridge's own
+                      DriveMaster and MockRobot (the classes the node runs) on a virtual bus of
+                      this process, every frame counted by a listener on that bus (frames on a
+                      virtual bus of another process cannot be seen from outside it)
+    peak_rss_mb       VmHWM of the planner and bridge processes (/proc), at the end
+
+The nodes are started as `ros2 run` would (installed executables), or, where the package is
+not installed, as `python -m snake_path_follower.nodes.<name>` from this checkout.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+PACKAGE = 'snake_path_follower'
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+JOINT_STATES_NOMINAL_S = 0.05
+BITRATE = 1_000_000
+SYNC_COB_ID = 0x80
+
+
+def empty_result(reason):
+    """Return the ros_loop section with every field present and nothing measured."""
+    return {
+        'skipped': reason,
+        'path_latency': {'median_ms': None, 'max_ms': None, 'trials': 0, 'samples_ms': []},
+        'planner_compute': {'median_ms': None, 'p95_ms': None, 'max_ms': None,
+                            'source': None},
+        'joint_states': {'mean_ms': None, 'p99_ms': None, 'p99_jitter_ms': None,
+                         'max_jitter_ms': None, 'duration_s': None, 'samples': 0},
+        'can': {'frames_per_cycle': None, 'bus_load_percent': None,
+                'bus_load_percent_worst_stuffing': None, 'cycles': 0, 'source': None},
+        'peak_rss_mb': {'planner': None, 'hardware_bridge': None},
+    }
+
+
+def measure(duration_s=60.0, latency_trials=10):
+    """Run the nodes and measure; on any failure the result says why (skipped)."""
+    result = empty_result(None)
+    try:
+        result['can'] = measure_can(min(10.0, max(2.0, duration_s / 6.0)))
+    except Exception as error:  # noqa: B902 - a benchmark reports what failed, then goes on
+        result['can']['source'] = f'failed: {type(error).__name__}: {error}'
+    try:
+        result.update(_measure_nodes(duration_s, latency_trials))
+    except Exception as error:  # noqa: B902
+        result['skipped'] = f'nodes: {type(error).__name__}: {error}'
+    return result
+
+
+# ------------------------------------------------------------------------------ CAN bus
+
+def frame_bits(dlc, worst_case_stuffing=False):
+    """Bits of a CAN 2.0A data frame with `dlc` bytes, interframe space included."""
+    bits = 47 + 8 * dlc
+    if worst_case_stuffing:
+        # Stuff bits: one per 4 after the first, over SOF..CRC (34 + 8 dlc bits).
+        bits += (34 + 8 * dlc - 1) // 4
+    return bits
+
+
+def measure_can(duration_s):
+    """Count every frame of the bridge's master and mock robot on a private virtual bus."""
+    import can
+    from snake_path_follower.hardware.bus_config import BusConfig, DEFAULTS
+    from snake_path_follower.hardware.drive_master import DriveMaster
+    from snake_path_follower.hardware.mock_robot import MockRobot
+    from snake_path_follower.hardware.setpoints import SetpointGenerator
+    import yaml
+
+    with open(config_path('mock.yaml'), encoding='utf-8') as stream:
+        params = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
+    values = {key: value for key, value in params.items() if key in DEFAULTS}
+    values['channel'] = f'bench_can_{os.getpid()}'
+    config = BusConfig.from_dict(values)
+    listener = can.Bus(interface='virtual', channel=values['channel'],
+                       receive_own_messages=False)
+    mock = MockRobot(config, channel=values['channel'], interface='virtual').start()
+    master = DriveMaster(config, SetpointGenerator(config))
+    frames = []
+    try:
+        master.start()
+        # Let the drives reach operation enabled, then drain what was sent meanwhile.
+        time.sleep(1.0)
+        while listener.recv(timeout=0.0) is not None:
+            pass
+        started = time.monotonic()
+        while time.monotonic() - started < duration_s:
+            message = listener.recv(timeout=0.1)
+            if message is not None:
+                frames.append((message.arbitration_id, message.dlc))
+        elapsed = time.monotonic() - started
+    finally:
+        master.stop()
+        mock.stop()
+        listener.shutdown()
+    syncs = sum(1 for cob_id, _ in frames if cob_id == SYNC_COB_ID)
+    nominal = sum(frame_bits(dlc) for _, dlc in frames)
+    worst = sum(frame_bits(dlc, True) for _, dlc in frames)
+    return {
+        'frames_per_cycle': len(frames) / syncs if syncs else None,
+        'bus_load_percent': 100.0 * nominal / elapsed / BITRATE,
+        'bus_load_percent_worst_stuffing': 100.0 * worst / elapsed / BITRATE,
+        'cycles': syncs,
+        'frames': len(frames),
+        'control_period_s': config.control_period,
+        'measured_s': elapsed,
+        'source': 'DriveMaster + MockRobot of the bridge, in-process virtual bus listener',
+    }
+
+
+# ------------------------------------------------------------------------------ the nodes
+
+def config_path(name):
+    """Return a config file of this checkout, else the installed one."""
+    local = os.path.join(REPO_ROOT, 'config', name)
+    if os.path.isfile(local):
+        return local
+    from snake_path_follower.node_processes import installed_config
+    return installed_config(name)
+
+
+def _node_command(executable, module):
+    """Return the installed executable if the package is installed, else `python -m`."""
+    try:
+        from snake_path_follower.node_processes import installed_executable
+        return [installed_executable(executable)]
+    except Exception:  # noqa: B902 - not installed (no ament index): run from this checkout
+        return [sys.executable, '-m', module]
+
+
+class _Process:
+    """A node subprocess with its output in a temporary log; stopped by its own pid only."""
+
+    def __init__(self, name, executable, module, params_file, env):
+        self.name = name
+        self.log = tempfile.NamedTemporaryFile('w+', prefix=f'bench-{name}-', suffix='.log')
+        command = _node_command(executable, module) + ['--ros-args', '--params-file',
+                                                       params_file]
+        self.process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT,
+                                        stdin=subprocess.DEVNULL, env=env)
+
+    def peak_rss_mb(self):
+        """Return the peak resident set (VmHWM) of the process in MB (None if it is gone)."""
+        try:
+            with open(f'/proc/{self.process.pid}/status', encoding='ascii') as stream:
+                for line in stream:
+                    if line.startswith('VmHWM:'):
+                        return int(line.split()[1]) / 1024.0
+        except OSError:
+            return None
+        return None
+
+    def alive(self):
+        """Return True while the process runs."""
+        return self.process.poll() is None
+
+    def output(self):
+        """Return the process's output so far."""
+        self.log.flush()
+        with open(self.log.name, encoding='utf-8', errors='replace') as stream:
+            return stream.read()
+
+    def stop(self):
+        """SIGINT (as Ctrl-C), then SIGKILL after 10 s."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(5.0)
+        self.log.close()
+
+
+def _ros_environment():
+    """Return the environment for ROS: a domain of its own (as the tests), localhost only."""
+    env = dict(os.environ)
+    if 'SPF_KEEP_ROS_DOMAIN' not in env:
+        env['ROS_DOMAIN_ID'] = str(101 + os.getpid() % 100)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    env['PYTHONPATH'] = os.pathsep.join(
+        [REPO_ROOT] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
+    return env
+
+
+def _wait(predicate, timeout, what):
+    """Poll predicate until true; RuntimeError naming `what` after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.005)
+    raise RuntimeError(f'timed out after {timeout:g} s waiting for {what}')
+
+
+def _path_message(points, frame_id, stamp):
+    """Build a nav_msgs/Path of the points (orientation left at identity)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+
+    msg = Path()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    for x, y, z in points:
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.pose.position.x = float(x)
+        pose.pose.position.y = float(y)
+        pose.pose.position.z = float(z)
+        pose.pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    return msg
+
+
+def _back_to_idle(node, reset, retract, timeout):
+    """Retract the planner's body if it is out, then reset it to idle (RuntimeError if not)."""
+    from std_srvs.srv import Trigger
+
+    deadline = time.monotonic() + timeout
+    retracting = False
+    while time.monotonic() < deadline:
+        call = reset.call_async(Trigger.Request())
+        _wait(call.done, 10.0, 'the planner reset')
+        if call.result().success:
+            return
+        if not retracting:
+            call = retract.call_async(Trigger.Request())
+            _wait(call.done, 10.0, 'the planner retract')
+            retracting = True
+        time.sleep(0.1)
+    raise RuntimeError(f'the planner did not come back to idle in {timeout:g} s')
+
+
+def _measure_nodes(duration_s, latency_trials):
+    """Start bridge (mock) and planner, send Paths, record topics; return the figures."""
+    env = _ros_environment()
+    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from snake_path_follower.core import scenarios
+    from snake_path_follower.nodes.qos import LATCHED_PATH
+
+    processes = {}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = MultiThreadedExecutor(context=context)
+    node = rclpy.create_node('bench_ros_loop', context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    lock = threading.Lock()
+    commands = []          # arrival times of joint_commands
+    states = []            # (arrival, header stamp) of joint_states
+    compute_ms = []        # planner diagnostics compute_time_ms while following
+
+    def on_command(_msg):
+        now = time.perf_counter()
+        with lock:
+            commands.append(now)
+
+    def on_state(msg):
+        now = time.perf_counter()
+        with lock:
+            states.append((now, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if not status.name.endswith(': planner'):
+                continue
+            values = {kv.key: kv.value for kv in status.values}
+            if status.message == 'following' and 'compute_time_ms' in values:
+                try:
+                    with lock:
+                        compute_ms.append(float(values['compute_time_ms']))
+                except ValueError:
+                    pass
+
+    node.create_subscription(JointState, 'joint_commands', on_command, 50)
+    node.create_subscription(JointState, 'joint_states', on_state, 50)
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diagnostics, 50)
+    path_publisher = node.create_publisher(
+        __import__('nav_msgs.msg', fromlist=['Path']).Path, 'path', LATCHED_PATH)
+    reset = node.create_client(Trigger, '/planner/reset')
+    retract = node.create_client(Trigger, '/planner/retract')
+    spinner.start()
+    points = np.asarray(scenarios.s_bend().resample(0.005).points)
+    try:
+        processes['hardware_bridge'] = _Process(
+            'hardware_bridge', 'hardware_bridge', 'snake_path_follower.nodes.hardware_bridge',
+            config_path('mock.yaml'), env)
+        processes['planner'] = _Process(
+            'planner', 'planner', 'snake_path_follower.nodes.planner',
+            config_path('planner.yaml'), env)
+        for process in processes.values():
+            time.sleep(0.05)
+            if not process.alive():
+                raise RuntimeError(f'{process.name} exited: {process.output()[-2000:]}')
+        _wait(lambda: len(states) >= 5, 30.0, 'joint_states from the bridge')
+        _wait(lambda: reset.service_is_ready()
+              and path_publisher.get_subscription_count() > 0, 30.0, 'the planner')
+
+        latencies = []
+        for trial in range(latency_trials):
+            # An idle planner at the entry point: a new path starts a motion (and its first
+            # step is computed and sent at once); one still out must be retracted first.
+            _back_to_idle(node, reset, retract, 30.0)
+            time.sleep(0.2)   # past any command of the previous trial still in flight
+            with lock:
+                before = len(commands)
+            msg = _path_message(points, 'snake_base', node.get_clock().now().to_msg())
+            sent = time.perf_counter()
+            path_publisher.publish(msg)
+            _wait(lambda: len(commands) > before, 10.0, f'joint_commands (trial {trial})')
+            with lock:
+                latencies.append(commands[before] - sent)
+
+        # The long run: one S-bend motion (0.2 s steps) while joint_states are recorded.
+        _back_to_idle(node, reset, retract, 30.0)
+        with lock:
+            compute_ms.clear()
+            first_state = len(states)
+        path_publisher.publish(_path_message(points, 'snake_base',
+                                             node.get_clock().now().to_msg()))
+        time.sleep(duration_s)
+        with lock:
+            recorded = states[first_state:]
+            compute = list(compute_ms)
+        rss = {name: process.peak_rss_mb() for name, process in processes.items()}
+    finally:
+        for process in processes.values():
+            process.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    arrivals = np.array([r[0] for r in recorded])
+    stamps = np.array([r[1] for r in recorded])
+    periods = np.diff(arrivals) * 1e3
+    stamp_periods = np.diff(stamps) * 1e3
+    nominal_ms = JOINT_STATES_NOMINAL_S * 1e3
+    latency_ms = 1e3 * np.array(latencies)
+    return {
+        'skipped': None,
+        'path_latency': {
+            'median_ms': float(np.median(latency_ms)) if latencies else None,
+            'max_ms': float(np.max(latency_ms)) if latencies else None,
+            'trials': len(latencies),
+            'samples_ms': [float(v) for v in latency_ms],
+        },
+        'planner_compute': {
+            'median_ms': float(np.median(compute)) if compute else None,
+            'p95_ms': float(np.percentile(compute, 95)) if compute else None,
+            'max_ms': float(np.max(compute)) if compute else None,
+            'source': f'planner diagnostics compute_time_ms, {len(compute)} steps',
+        },
+        'joint_states': _period_figures(periods, nominal_ms, duration_s, len(recorded),
+                                        stamp_periods),
+        'peak_rss_mb': rss,
+    }
+
+
+def _period_figures(periods, nominal_ms, duration_s, samples, stamp_periods):
+    """Mean / p99 period and p99 / max jitter (|period - nominal|), arrivals and stamps."""
+    if len(periods) == 0:
+        return {'mean_ms': None, 'p99_ms': None, 'p99_jitter_ms': None, 'max_jitter_ms': None,
+                'duration_s': duration_s, 'samples': samples}
+    jitter = np.abs(periods - nominal_ms)
+    stamp_jitter = np.abs(stamp_periods - nominal_ms)
+    return {
+        'mean_ms': float(np.mean(periods)),
+        'p99_ms': float(np.percentile(periods, 99)),
+        'p99_jitter_ms': float(np.percentile(jitter, 99)),
+        'max_jitter_ms': float(np.max(jitter)),
+        'stamp_mean_ms': float(np.mean(stamp_periods)),
+        'stamp_p99_jitter_ms': float(np.percentile(stamp_jitter, 99)),
+        'duration_s': duration_s,
+        'samples': samples,
+        'source': 'arrival times in the benchmark process (stamp_*: header stamps)',
+    }

@@ -1,0 +1,213 @@
+"""
+The numerical baseline of the paper (its section 4): one SQP solve per feed step.
+
+Every step the base is at the displacement the feed gives it, and a sequential quadratic
+programme (scipy's SLSQP) chooses the joint angles (pitch_i, yaw_i) that minimise the deviation
+of the joint points from the target path, the tip's deviation weighted more (the paper weights
+it "to reduce the end positioning error"), under the joint limits (cone: the bending angle
+arccos(cos pitch cos yaw) <= Phi_m, written as cos pitch cos yaw >= cos Phi_m). The link
+lengths hold by construction (the joints are placed by forward kinematics). Each solve is
+warm-started from the previous step's angles.
+
+The objective is the sum of squared distances of a_2..a_(n+1) from the path (smooth, unlike
+the maximum; the paper does not give its exact form), the tip's term weighted by tip_weight.
+The path is the target polyline with the feed axis behind the entry point, where the joints
+not yet fed in lie. Gradients are either exact (analytic Jacobian of the chain: the strongest
+baseline) or by finite differences, as MATLAB's fmincon does when given none (as in the paper).
+
+scipy is a benchmark-only dependency: it is imported here, never by the core library.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+from scipy.optimize import minimize
+
+from snake_path_follower.core.kinematics import joint_rotation
+
+# Objective in dm^2: SLSQP starts from an identity Hessian, so its first step is the gradient
+# itself; in dm^2 that step is a sane fraction of a radian for centimetre deviations (in mm^2 it
+# is thousands of radians and the line search gives up), and ftol = 1e-14 dm^2 still means
+# deviations resolved to about 10 nm.
+OBJECTIVE_SCALE = 1e2
+
+
+@dataclass(frozen=True)
+class SqpStep:
+    """Result of one SQP step."""
+
+    points: np.ndarray        # (n+1) x 3 joint points a_1..a_(n+1)
+    pitch: np.ndarray         # (n,) rad
+    yaw: np.ndarray           # (n,) rad
+    iterations: int           # SLSQP iterations
+    evaluations: int          # objective evaluations (finite differences included)
+    success: bool             # SLSQP's own verdict
+    message: str
+
+
+def chain_points(base_displacement, pitch, yaw, link_lengths):
+    """
+    Joint points a_1..a_(n+1) of the chain, and the world rotation axes of every joint.
+
+    base_displacement: feed travel from the start (the core's convention: a_1 is at
+    x = base_displacement - total length, so 0 is the straight body with its tip at the origin).
+
+    Returns (points (n+1) x 3, pitch_axes n x 3, yaw_axes n x 3): turning joint j's pitch
+    (or yaw) by d turns every point beyond it by d about that axis through a_j.
+    """
+    n = len(link_lengths)
+    points = np.zeros((n + 1, 3))
+    points[0, 0] = base_displacement - float(np.sum(link_lengths))
+    pitch_axes = np.empty((n, 3))
+    yaw_axes = np.empty((n, 3))
+    rotation = np.eye(3)
+    for j in range(n):
+        # Yaw turns about the previous link's z axis, pitch about the yoke's new y axis.
+        yaw_axes[j] = rotation[:, 2]
+        cy, sy = math.cos(yaw[j]), math.sin(yaw[j])
+        pitch_axes[j] = rotation[:, 0] * -sy + rotation[:, 1] * cy
+        rotation = rotation @ joint_rotation(pitch[j], yaw[j])
+        points[j + 1] = points[j] + rotation[:, 0] * link_lengths[j]
+    return points, pitch_axes, yaw_axes
+
+
+def nearest_on_polyline(points, vertices):
+    """
+    Nearest points on a polyline (exact, brute force over all segments).
+
+    points: M x 3; vertices: K x 3. Returns (nearest M x 3, squared distances M).
+    """
+    starts = vertices[:-1]
+    segments = vertices[1:] - starts
+    seg_sq = np.einsum('ij,ij->i', segments, segments)
+    rel = points[:, None, :] - starts[None, :, :]
+    t = np.clip(np.einsum('mkj,kj->mk', rel, segments) / seg_sq, 0.0, 1.0)
+    feet = starts[None, :, :] + t[:, :, None] * segments[None, :, :]
+    gaps = points[:, None, :] - feet
+    dist_sq = np.einsum('mkj,mkj->mk', gaps, gaps)
+    best = np.argmin(dist_sq, axis=1)
+    rows = np.arange(len(points))
+    return feet[rows, best], dist_sq[rows, best]
+
+
+class SqpFollower:
+    """Follow a path by one SLSQP solve per feed step (the paper's numerical method)."""
+
+    def __init__(self, link_lengths, joint_limit, target_points, *, use_joint_limits=True,
+                 tip_weight=10.0, gradients='analytic', tolerance=1e-14, max_iterations=200):
+        """
+        Set up the follower; the body starts straight with its tip at the path's start.
+
+        link_lengths: (n,) m. joint_limit: cone half-angle (rad, scalar or (n,)).
+        target_points: K x 3, starting at the origin tangent to +x (the feed axis).
+        gradients: 'analytic' (exact) or 'numeric' (finite differences, as in the paper).
+        """
+        if gradients not in ('analytic', 'numeric'):
+            raise ValueError(f"gradients must be 'analytic' or 'numeric', got {gradients!r}")
+        self.link_lengths = np.asarray(link_lengths, dtype=float)
+        self.n = len(self.link_lengths)
+        self.joint_limit = np.broadcast_to(np.asarray(joint_limit, dtype=float), (self.n,))
+        self.use_joint_limits = use_joint_limits
+        self.tip_weight = float(tip_weight)
+        self.gradients = gradients
+        self.tolerance = tolerance
+        self.max_iterations = max_iterations
+        total = float(np.sum(self.link_lengths))
+        targets = np.asarray(target_points, dtype=float)
+        # The feed axis behind the entry point: where the joints not yet fed in are.
+        behind = np.array([[-2.0 * total - 1.0, 0.0, 0.0]])
+        self.vertices = np.vstack([behind, targets])
+        self.weights = np.ones(self.n)
+        self.weights[-1] = self.tip_weight
+        self.angles = np.zeros(2 * self.n)
+        self.base_displacement = 0.0
+        bounds = None
+        constraints = ()
+        if use_joint_limits:
+            limit = self.joint_limit
+            bounds = [(-lim, lim) for lim in np.concatenate([limit, limit])]
+            cos_limit = np.cos(limit)
+            constraints = ({
+                'type': 'ineq',
+                'fun': lambda x: (np.cos(x[:self.n]) * np.cos(x[self.n:]) - cos_limit),
+                'jac': self._limit_jacobian,
+            },)
+        self.bounds = bounds
+        self.constraints = constraints
+        self._evaluations = 0
+
+    def _limit_jacobian(self, x):
+        """Jacobian of cos(pitch_i) cos(yaw_i) - cos(limit) by (pitch, yaw): n x 2n."""
+        n = self.n
+        cp, sp = np.cos(x[:n]), np.sin(x[:n])
+        cy, sy = np.cos(x[n:]), np.sin(x[n:])
+        jac = np.zeros((n, 2 * n))
+        jac[np.arange(n), np.arange(n)] = -sp * cy
+        jac[np.arange(n), n + np.arange(n)] = -cp * sy
+        return jac
+
+    def _objective(self, x, with_gradient):
+        """Weighted squared distance of the joints from the path (and its gradient)."""
+        self._evaluations += 1
+        n = self.n
+        points, pitch_axes, yaw_axes = chain_points(
+            self.base_displacement, x[:n], x[n:], self.link_lengths)
+        moving = points[1:]
+        feet, dist_sq = nearest_on_polyline(moving, self.vertices)
+        value = OBJECTIVE_SCALE * float(np.dot(self.weights, dist_sq))
+        if not with_gradient:
+            return value
+        # d dist_sq_k / d point_k = 2 (a_k - foot_k) (the foot moves along the path only).
+        pull = 2.0 * OBJECTIVE_SCALE * self.weights[:, None] * (moving - feet)  # n x 3
+        # d a_k / d angle_j = axis_j x (a_k - a_j) for joint j before point k (j < k + 1).
+        arms = moving[None, :, :] - points[:n, None, :]                # j x k x 3
+        before = np.tril(np.ones((n, n), dtype=bool)).T[:, :, None]   # joint j moves point k>=j
+        grad_pitch = np.sum(np.where(before, np.cross(pitch_axes[:, None, :], arms), 0.0)
+                            * pull[None], axis=(1, 2))
+        grad_yaw = np.sum(np.where(before, np.cross(yaw_axes[:, None, :], arms), 0.0)
+                          * pull[None], axis=(1, 2))
+        return value, np.concatenate([grad_pitch, grad_yaw])
+
+    def step(self, base_displacement):
+        """Solve for the arrangement with the base fed in by base_displacement (m, as the core)."""
+        self.base_displacement = float(base_displacement)
+        self._evaluations = 0
+        if self.gradients == 'analytic':
+            fun, jac = (lambda x: self._objective(x, True)), True
+        else:
+            fun, jac = (lambda x: self._objective(x, False)), None
+        result = minimize(fun, self.angles, jac=jac, method='SLSQP', bounds=self.bounds,
+                          constraints=self.constraints,
+                          options={'ftol': self.tolerance, 'maxiter': self.max_iterations})
+        angles = np.asarray(result.x, dtype=float)
+        if self.use_joint_limits:
+            # SLSQP may end a hair outside an active constraint; the arrangement published
+            # must respect the limit, so pull every joint back onto its cone.
+            angles = self._onto_cone(angles)
+        self.angles = angles
+        points, _, _ = chain_points(self.base_displacement, angles[:self.n], angles[self.n:],
+                                    self.link_lengths)
+        return SqpStep(points=points, pitch=angles[:self.n].copy(), yaw=angles[self.n:].copy(),
+                       iterations=int(result.nit), evaluations=self._evaluations,
+                       success=bool(result.success), message=str(result.message))
+
+    def _onto_cone(self, angles):
+        """Scale joints whose bending exceeds the limit back onto it (same bending direction)."""
+        n = self.n
+        pitch, yaw = angles[:n].copy(), angles[n:].copy()
+        bending = np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+        over = bending > self.joint_limit
+        for j in np.flatnonzero(over):
+            # Bisect the common scale of (pitch, yaw) that puts the bending on the limit.
+            low, high = 0.0, 1.0
+            for _ in range(60):
+                mid = 0.5 * (low + high)
+                if math.acos(math.cos(pitch[j] * mid) * math.cos(yaw[j] * mid)) \
+                        > self.joint_limit[j]:
+                    high = mid
+                else:
+                    low = mid
+            pitch[j] *= low
+            yaw[j] *= low
+        return np.concatenate([pitch, yaw])
