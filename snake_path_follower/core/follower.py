@@ -52,6 +52,10 @@ LIMIT_MARGIN = 1e-9
 # Samples per link for the body deviation (the chord's largest distance from a circular
 # arc is at its middle, which is sampled since the count is even).
 SAMPLES_PER_LINK = 16
+# Most path arc length one link may span, in link lengths: a chord subtending 180 deg of a
+# circle spans pi/2 = 1.57 times its length of arc, one within any cone limit below 90 deg
+# at most 1.11 times.
+ARC_RATIO = 1.5
 # The tip lands on the path's end to this arc length (m).
 END_TOLERANCE = 1e-10
 _END_SEARCH_STEPS = 60
@@ -140,11 +144,11 @@ class _Walker:
     is base vertex k - m + q.
     """
 
-    def __init__(self, xs, ys, zs, proportional, scan_limit):
-        self.xs, self.ys, self.zs = xs, ys, zs
+    def __init__(self, xs, ys, zs, arc, proportional, max_stride):
+        self.xs, self.ys, self.zs, self.arc = xs, ys, zs, arc
+        self.max_stride = max_stride
         self.last = len(xs) - 1
         self.proportional = proportional
-        self.scan_limit = scan_limit
         self.visits = 0
         self.use_base()
 
@@ -173,7 +177,7 @@ class _Walker:
         crossing was last time: the walk starts there (stepping back while the vertex is
         outside the sphere) instead of at `a`, so it visits only a few vertices. The point is
         on segment (k, k + 1), or on the segment from `a` to vertex k + 1 when k == own_k.
-        Raises _Failed if no vertex within `scan_limit` vertices is far enough.
+        Raises _Failed if no vertex within ARC_RATIO * length of arc is far enough.
         """
         xs, ys, zs, prefix, m, offset = (self.xs, self.ys, self.zs, self.prefix, self.m,
                                          self.offset)
@@ -185,7 +189,9 @@ class _Walker:
         if k > last:
             k = last if last > first else first
         visits = 0
-        # Step back while the start vertex is outside the sphere.
+        # Step back while the start vertex is outside the sphere (galloping on the base
+        # path: any vertex inside will do as the start of the forward walk).
+        back = 1
         while k > first:
             if k < m:
                 vx, vy, vz = prefix[k]
@@ -196,9 +202,19 @@ class _Walker:
             visits += 1
             if dx * dx + dy * dy + dz * dz < r2:
                 break
-            k -= 1
+            if k - back >= m and back < self.max_stride:
+                back += back
+            k = k - back if k - back > first and k - back >= m else k - 1
         # Walk forward to the first vertex outside the sphere.
-        stop = k + self.scan_limit
+        # A link spans at most ARC_RATIO times its length of path: a crossing farther along
+        # means the path coils inside the sphere (too tight to follow, the link would cut
+        # across it); the search gives up there instead of walking on.
+        arc = self.arc
+        if own_k >= m:
+            arc_stop = arc[own_k - offset + 1] + ARC_RATIO * length
+        else:
+            arc_stop = arc[m - offset] + ARC_RATIO * length
+        stop = bisect_right(arc, arc_stop) - 1 + offset
         if stop > last:
             stop = last
         px, py, pz = ax, ay, az
@@ -214,6 +230,12 @@ class _Walker:
             if pd2 >= r2:
                 # Cannot happen after stepping back, but never interpolate outside-outside.
                 px, py, pz, pd2 = ax, ay, az, 0.0
+        # Gallop on the base path (doubling strides up to max_stride vertices, then bisect
+        # back to the first vertex outside): on a densely sampled path the walk costs
+        # O(log) vertices rather than one per vertex passed.
+        stride = 1
+        max_stride = self.max_stride
+        inside = -1  # the last vertex found inside (-1: p is the start point, not a vertex)
         while True:
             if k > stop:
                 self.visits += visits
@@ -229,7 +251,28 @@ class _Walker:
             if qd2 >= r2:
                 break
             px, py, pz, pd2 = qx, qy, qz, qd2
-            k += 1
+            inside = k
+            if k >= m and stride < max_stride:
+                stride += stride
+            step = stride if k >= m else 1
+            if k < stop < k + step:
+                step = stop - k
+            k += step
+        if inside >= 0 and k - inside > 1:
+            # Bisect (inside, k]: base vertices only (galloping never crosses the prefix).
+            lo, hi = inside, k
+            while hi - lo > 1:
+                mid = (lo + hi) >> 1
+                j = mid - offset
+                vx, vy, vz = xs[j], ys[j], zs[j]
+                dx, dy, dz = vx - ax, vy - ay, vz - az
+                d2 = dx * dx + dy * dy + dz * dz
+                visits += 1
+                if d2 >= r2:
+                    hi, qx, qy, qz, qd2 = mid, vx, vy, vz, d2
+                else:
+                    lo, px, py, pz, pd2 = mid, vx, vy, vz, d2
+            k = hi
         self.visits += visits
         if self.proportional and pd2 > 1e-18 * r2:
             point = _proportional(ax, ay, az, px, py, pz, pd2, qx, qy, qz, qd2, length)
@@ -431,12 +474,10 @@ class PathFollower:
         self._end_arc = self._arc[behind + len(path) - 1]
         self._axis_start = float(work[0, 0])
         self._axis_spacing = spacing
-        min_step = float(steps.min())
-        # A link's point lies within a few link lengths of arc: beyond that the path is
-        # too tight (or folds back), and the search gives up instead of walking on.
-        self._scan_limit = int(4.0 * max(self._lengths) / min_step) + 16
-        self._walker = _Walker(self._xs, self._ys, self._zs,
-                               self.interpolation == 'proportional', self._scan_limit)
+        # Strides of at most 1/8 link: far below any feature the links could follow.
+        stride = int(min(self._lengths) / (8.0 * float(np.median(steps))))
+        self._walker = _Walker(self._xs, self._ys, self._zs, self._arc,
+                               self.interpolation == 'proportional', min(max(stride, 1), 256))
         self.path = path
         self.reference = reference if reference is not None else path
         ref_axis = np.array([[-(total + 1.0), 0.0, 0.0]])
@@ -686,7 +727,7 @@ class PathFollower:
                         cos_phi[i], sin_phi[i])
                     points[i] = apex
                     points[i + 1] = far
-                    own[i] = own[i - 1]
+                    # own[i] stays the segment of the old point, next to the apex.
                     own[i + 1] = k2
                     if first_pass:
                         arcs[i + 1] = arc_on(far, k2, own[i - 1])
