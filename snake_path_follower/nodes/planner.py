@@ -183,10 +183,11 @@ class Planner(Node):
         self._path_received = time.perf_counter()
         try:
             points = path_message_points(msg, self._session.config.frame_id)
+            result = self._session.submit_path(points, emit=self._emit_first)
         except PathMessageError as error:
             result = self._session.reject(str(error))
-        else:
-            result = self._session.submit_path(points, emit=self._emit_first)
+        except Exception as error:  # noqa: B902 - a bad path must never stop the node
+            result = self._session.reject(f'path not usable: {type(error).__name__}: {error}')
         if result.accepted:
             status = self._session.status()
             self.get_logger().info(

@@ -16,6 +16,7 @@ States:
     error       a step failed unexpectedly; nothing is commanded (retract or reset)
 """
 
+import copy
 from dataclasses import dataclass, field, fields, replace
 import math
 import threading
@@ -342,7 +343,10 @@ class PlannerSession:
     def _snapshot(self):
         return {
             'version': self._version, 'state': self._state, 'resume': self._resume_state,
-            'path': self._path, 'follower': self._follower, 'tip': self._body[-1].copy(),
+            'path': self._path, 'tip': self._body[-1].copy(),
+            # A shallow copy is O(1): a step replaces the follower's state objects rather than
+            # changing them, and replace_path on the copy builds its own working path.
+            'follower': copy.copy(self._follower) if self._follower is not None else None,
             'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
         }
 
@@ -376,7 +380,9 @@ class PlannerSession:
             return {'kind': 'new', 'path': joined, 'follower': follower}
         joined = snapshot['path'].splice(path, snapshot['tip_arc_length'],
                                          config.path_tolerance)
-        return {'kind': 'splice', 'path': joined}
+        follower = snapshot['follower']
+        follower.replace_path(joined)  # the expensive part, on the copy, without the lock
+        return {'kind': 'splice', 'path': joined, 'follower': follower}
 
     @staticmethod
     def _path_from(path, arc, distance):
@@ -393,17 +399,16 @@ class PlannerSession:
 
     def _hand_over(self, plan, emit):
         """Install a joined path (lock held); start moving from idle or done."""
+        self._follower = plan['follower']
         if plan['kind'] == 'new':
-            self._follower = plan['follower']
             self._tip_arc_length = 0.0
-        else:
-            self._follower.replace_path(plan['path'])
         self._path = plan['path']
         self._version += 1
         self.stats.paths_accepted += 1
         self.stats.last_accepted_at = self._clock()
         command = None
-        if self._state in (IDLE, DONE):
+        nothing_ahead = plan['path'].length - self._tip_arc_length < 1e-9
+        if self._state == IDLE or (self._state == DONE and not nothing_ahead):
             self._state = FOLLOWING
             self._stop_reason = ''
             command = self._step_locked()
