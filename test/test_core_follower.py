@@ -207,6 +207,10 @@ def test_deviations_are_measured_lazily_and_survive_copies(s_bend):
     follower = PathFollower(paper_model(), target, reference=ideal)
     for _ in range(100):
         a = follower.step(STEP)
+    # The step's computation alone, without moving: the same arrangement.
+    np.testing.assert_allclose(follower.arrangement_at(a.base_displacement).points, a.points,
+                               atol=1e-12)
+    assert follower.arrangement.base_displacement == a.base_displacement
     plain = pickle.loads(pickle.dumps(a))
     assert type(plain) is Arrangement
     assert plain.body_deviation == a.body_deviation > 0.01

@@ -92,13 +92,16 @@ def chain_angles(points):
         uy = yx * dx + yy * dy + yz * dz
         uz = zx * dx + zy * dy + zz * dz
         horizontal = hypot(ux, uy)
-        p = atan2(-uz, horizontal)
-        y = atan2(uy, ux) if horizontal > 1e-15 else 0.0
-        pitch.append(p)
-        yaw.append(y)
+        pitch.append(atan2(-uz, horizontal))
         bending.append(atan2(hypot(uy, uz), ux))
-        cy, sy = math.cos(y), math.sin(y)
-        cp, sp = math.cos(p), math.sin(p)
+        # cos/sin of the angles straight from u (no trigonometry needed for the frame).
+        if horizontal > 1e-15:
+            yaw.append(atan2(uy, ux))
+            cy, sy = ux / horizontal, uy / horizontal
+        else:
+            yaw.append(0.0)
+            cy, sy = 1.0, 0.0
+        cp, sp = horizontal, -uz
         # R_i = R_(i-1) Rz(y) Ry(p): new y axis = -sy X + cy Y; new z = cy sp X + sy sp Y + cp Z.
         ny = (-sy * xx + cy * yx, -sy * xy + cy * yy, -sy * xz + cy * yz)
         nz = (cy * sp * xx + sy * sp * yx + cp * zx, cy * sp * xy + sy * sp * yy + cp * zy,
