@@ -9,9 +9,9 @@ hardware_bridge:
     bitrate: 1000000  # CAN bit rate (bit/s); used where the interface sets it
     control_period: 0.01  # SYNC and setpoint period (s); 0x60C2 of every drive is set to it
     heartbeat_period: 0.05  # producer heartbeat time written to 0x1017 of every node (s)
-    heartbeat_timeout: 0.1  # a node whose heartbeat is older than this is stale (s)
+    heartbeat_timeout: 0.08  # a node whose heartbeat is older than this is stale (s)
     encoder_sync_divider: 5  # encoder modules send their TPDO every Nth SYNC
-    encoder_timeout: 0.1  # an encoder whose TPDO is older than this is stale (s)
+    encoder_timeout: 0.08  # an encoder whose TPDO is older than this is stale (s)
     drive_timeout: 0.05  # a drive whose TPDO is older than this is stale (s)
     command_timeout: 0.5  # no joint/feed command for this long: hold position (s)
     step_period: 0.2  # command period assumed until command stamps tell it (s)

@@ -257,7 +257,8 @@ def test_lost_heartbeat_and_silent_encoder_hold_and_recover(rig):
         took = time.monotonic() - since
         node = next(n for n in rig.master.snapshot().nodes if n.node_id == node_id)
         assert node.health == 'stale' and message in node.message
-        # two heartbeat / encoder periods (2 x 50 ms), plus one control period of detection
+        # within two heartbeat / encoder periods (2 x 50 ms): timeouts are 80 ms, checked
+        # every control period, plus the 10 ms this test polls at
         assert took <= 0.1 + 0.02, took
         rig.mock.restore(node_id)
         wait_for(rig.enabled, 1.0, what=f'recovery after {message}')

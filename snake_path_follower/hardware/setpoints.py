@@ -262,10 +262,11 @@ class SetpointGenerator:
             self.feed_velocity = 0.0
 
     def command_timed_out(self, now=None):
-        """Return True when joints or feed had no command within command_timeout."""
+        """Return True when no command came, or a commanded stream stopped for the timeout."""
         now = time.monotonic() if now is None else now
         with self._lock:
-            return self._joints.timed_out(now) or self._feed.timed_out(now)
+            streams = [s for s in (self._joints, self._feed) if s.last_arrival is not None]
+            return not streams or any(s.timed_out(now) for s in streams)
 
     def step(self, now=None):
         """Advance one control period; return the drive counts (float array, drive order)."""

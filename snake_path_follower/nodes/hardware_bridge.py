@@ -126,6 +126,8 @@ class HardwareBridge(Node):
                 self.mock.stop()
             raise
         self.master.add_health_callback(self._publish_diagnostics)
+        self._can_stopped = False
+        self.context.on_shutdown(self._stop_can)  # also when the context goes first
         c = self.config
         self.get_logger().info(
             f'{"mock " if c.mock else ""}CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
@@ -220,6 +222,8 @@ class HardwareBridge(Node):
 
     def _publish_diagnostics(self, snapshot):
         """Publish every status (from the timer, or the control thread on a change)."""
+        if not self.context.ok():
+            return
         with self._diagnostics_lock:
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
@@ -276,11 +280,17 @@ class HardwareBridge(Node):
         return _status(f'{NODE_NAME}: {node.kind} {node.name}', level, node.message,
                        f'canopen node {node.node_id}', values)
 
+    def _stop_can(self):
+        with self._lock:
+            stopped, self._can_stopped = self._can_stopped, True
+        if not stopped:
+            self.master.stop()
+            if self.mock is not None:
+                self.mock.stop()
+
     def destroy_node(self):
         """Disable the drives and stop the CAN side before the node goes."""
-        self.master.stop()
-        if self.mock is not None:
-            self.mock.stop()
+        self._stop_can()
         return super().destroy_node()
 
 

@@ -1,0 +1,263 @@
+"""
+hardware_bridge end to end in mock-CAN mode, in-process and as the installed executable.
+
+In-process with the fixture `ros`; as a subprocess with the installed mock.yaml.
+
+Stated tolerances (mock: drive lag 20 ms, encoders every 50 ms, 14-bit encoders):
+- following a 0.5 Hz, 0.2 rad sine: |measured - command| <= 0.03 rad (rms <= 0.01 rad) once
+  the measurement is aligned by its delay (fitted, <= 0.15 s: drive lag + encoder period +
+  publish timer; what is left is mostly the arrival jitter of joint_states times 0.63 rad/s);
+- at rest after the last command: within 2 encoder counts (0.8 mrad) of it;
+- joint_states every 50 ms: mean period within 2 %.
+"""
+
+import itertools
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_support import installed_config, NodeProcess, wait_for
+from sensor_msgs.msg import JointState
+from snake_path_follower.nodes.hardware_bridge import HardwareBridge
+from std_srvs.srv import SetBool, Trigger
+
+NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
+_channels = itertools.count()
+
+
+@pytest.fixture
+def bridges(ros):
+    """Start in-process mock-CAN bridges; each is destroyed before the harness shuts down."""
+    started = []
+
+    def start(**overrides):
+        params = {'mock': True, 'interface': 'virtual',
+                  'channel': f'bridge_{next(_channels)}', 'auto_enable': True, **overrides}
+        node = HardwareBridge(context=ros.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        started.append(node)
+        ros.add_node(node)
+        wait_for(lambda: node.master.snapshot().motion_allowed, 3.0, what='drives enabled')
+        return node
+    yield start
+    for node in started:
+        ros.executor.remove_node(node)
+        node.destroy_node()
+
+
+def status(recording, name):
+    """Latest DiagnosticStatus called `name` (or None)."""
+    for msg in reversed(recording.messages):
+        for item in msg.status:
+            if item.name == name:
+                return item
+    return None
+
+
+def values(item):
+    return {kv.key: kv.value for kv in item.values}
+
+
+def joint_command(ros, positions, velocities=None, names=None):
+    msg = JointState()
+    msg.header.stamp = ros.node.get_clock().now().to_msg()
+    msg.name = list(names or NAMES)
+    msg.position = [float(p) for p in positions]
+    msg.velocity = [float(v) for v in (velocities if velocities is not None else [])]
+    return msg
+
+
+class CommandStream:
+    """Publishes a commanded trajectory q(t) from a harness timer, as the planner would."""
+
+    def __init__(self, ros, trajectory, period=0.05, feed=None):
+        self.ros, self.trajectory, self.period, self.feed = ros, trajectory, period, feed
+        self.joints = ros.publisher(JointState, 'joint_commands')
+        self.feeds = ros.publisher(JointState, 'feed_command')
+        ros.wait_for_subscribers(self.joints)
+        ros.wait_for_subscribers(self.feeds)
+        self.start = time.monotonic()
+        self.sent = 0
+        self.timer = ros.node.create_timer(period, self._publish)
+
+    def _publish(self):
+        t = time.monotonic() - self.start + self.period  # position to reach one period on
+        q = self.trajectory(t)
+        velocity = (q - self.trajectory(t - self.period)) / self.period
+        self.joints.publish(joint_command(self.ros, q, velocity))
+        if self.feed is not None:
+            x = self.feed(t)
+            msg = joint_command(self.ros, [x], [(x - self.feed(t - self.period)) / self.period],
+                                ['feed'])
+            self.feeds.publish(msg)
+        self.sent += 1
+
+    def stop(self):
+        self.ros.node.destroy_timer(self.timer)
+
+
+def sine(t):
+    q = np.zeros(12)
+    wave = 0.2 * math.sin(math.pi * t)  # 0.5 Hz
+    q[0], q[5], q[10] = wave, -wave, 0.5 * wave  # pitch 1, yaw 3, pitch 6
+    return q
+
+
+def test_measured_joint_states_follow_the_commands_every_50_ms(ros, bridges):
+    states = ros.record(JointState, 'joint_states')
+    bridge = bridges()
+    stream = CommandStream(ros, lambda t: sine(max(t, 0.0)), feed=lambda t: 0.02 * max(t, 0.0))
+    wait_for(lambda: stream.sent >= 50, 10.0, what='2.5 s of commands')
+    stream.stop()
+    start = stream.start
+    messages = states.messages
+    arrivals = np.array(states.arrival_times)
+    measured = np.array([m.position for m in messages])
+    assert list(messages[-1].name) == NAMES + ['feed']
+    moving = (arrivals > start + 0.5) & (arrivals < start + 2.4)
+    errors = {}
+    for delay in np.arange(0.0, 0.155, 0.005):
+        expected = np.array([sine(t - start - delay) for t in arrivals[moving]])
+        errors[delay] = measured[moving, :12] - expected
+    delay = min(errors, key=lambda d: np.sqrt(np.mean(errors[d] ** 2)))
+    worst, rms = np.max(np.abs(errors[delay])), np.sqrt(np.mean(errors[delay][:, 0] ** 2))
+    print(f'tracking: max error {worst:.4f} rad, rms (joint 1 pitch) {rms:.4f} rad with the '
+          f'measurement {delay * 1e3:.0f} ms behind the command')
+    assert worst <= 0.03 and rms <= 0.01
+    feed = measured[moving, 12]
+    assert np.allclose(feed, 0.02 * (arrivals[moving] - start - delay), atol=2e-3)
+    # period of joint_states
+    periods = np.diff(arrivals[arrivals > start])
+    mean, p99 = periods.mean(), np.percentile(np.abs(periods - 0.05), 99)
+    print(f'joint_states period: mean {mean * 1e3:.2f} ms, p99 jitter {p99 * 1e3:.2f} ms '
+          f'({len(periods)} periods)')
+    assert abs(mean - 0.05) <= 0.05 * 0.02
+    # at rest after the last command: measured settles on the last setpoint (2 encoder counts)
+    wait_for(lambda: np.max(np.abs(np.array(states.last().position[:12])
+                                   - bridge.generator.position)) <= 2 / 2607.6
+             and np.max(np.abs(states.last().velocity[:12])) == 0.0, 2.0,
+             what='joints at rest on the last setpoint')
+
+
+def test_malformed_commands_are_rejected_and_nothing_moves(ros, bridges):
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+    states = ros.record(JointState, 'joint_states')
+    bridge = bridges()
+    publisher = ros.publisher(JointState, 'joint_commands')
+    ros.wait_for_subscribers(publisher)
+    bad = [
+        (joint_command(ros, [0.1] * 12, names=NAMES[:-1] + ['joint_7_yaw']), 'unknown joint'),
+        (joint_command(ros, [0.1] * 11), '12 names but 11 positions'),
+        (joint_command(ros, [0.1] * 11 + [math.nan]), 'finite'),
+    ]
+    for count, (msg, reason) in enumerate(bad, start=1):
+        publisher.publish(msg)
+        wait_for(lambda c=count: bridge._rejected >= c, 2.0, what=f'rejection: {reason}')
+        item = wait_for(lambda c=count: (lambda s: s if s and values(s)['rejected_commands']
+                                         == str(c) else None)(
+            status(diagnostics, 'hardware_bridge: bridge')), 2.0, what='diagnostics update')
+        assert reason in values(item)['last_rejection']
+    wait_for(lambda: len(states) > 5, 2.0, what='joint_states')
+    assert np.all(np.abs(np.array(states.last().position)) < 1e-3)
+    assert bridge.generator.status()['joint_command_age'] is None  # no segment was started
+
+
+@pytest.mark.parametrize('fault, node_id, name, message', [
+    ('stop_heartbeat', 7, 'hardware_bridge: drive cable_3_0', 'heartbeat lost'),
+    ('silence_encoder', 34, 'hardware_bridge: encoder joint_2', 'no TPDO'),
+    ('inject_fault', 19, 'hardware_bridge: drive feed', 'FAULT'),
+])
+def test_faults_give_diagnostics_error_and_hold_then_recover(ros, bridges, fault, node_id, name,
+                                                             message):
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+    states = ros.record(JointState, 'joint_states')
+    bridge = bridges()
+    stream = CommandStream(ros, lambda t: sine(max(t, 0.0)) * min(t, 1.0))
+    wait_for(lambda: abs(states.last().position[0]) > 0.02 if len(states) else False, 3.0,
+             what='joints moving')
+    injected = time.monotonic()
+    getattr(bridge.mock, fault)(node_id)
+
+    def error_reported():
+        item = status(diagnostics, name)
+        return item is not None and item.level == DiagnosticStatus.ERROR and message in \
+            item.message
+    wait_for(error_reported, 1.0, what=f'{name} ERROR ({message})')
+    took = time.monotonic() - injected
+    print(f'{fault}: diagnostics ERROR after {took * 1e3:.0f} ms')
+    if fault != 'inject_fault':  # stale: within two 50 ms periods (+ scheduling slack)
+        assert took <= 0.1 + 0.05, took
+    bridge_status = status(diagnostics, 'hardware_bridge: bridge')
+    assert bridge_status.level == DiagnosticStatus.ERROR
+    # hold: the setpoints stand still although commands keep coming
+    held = bridge.generator.counts()
+    count = stream.sent
+    wait_for(lambda: stream.sent >= count + 4, 2.0, what='more commands')
+    assert np.array_equal(bridge.generator.counts(), held)
+    assert not bridge.master.snapshot().motion_allowed
+    if fault == 'inject_fault':
+        response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
+        assert response.success, response.message
+    else:
+        bridge.mock.restore(node_id)
+    wait_for(lambda: (lambda s: s is not None and s.level == DiagnosticStatus.OK)(
+        status(diagnostics, name)), 2.0, what=f'{name} OK again')
+    wait_for(lambda: not np.array_equal(bridge.generator.counts(), held), 2.0,
+             what='following again')
+    stream.stop()
+
+
+def test_command_timeout_holds_and_services(ros, bridges):
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+    bridge = bridges(command_timeout=0.2)
+    publisher = ros.publisher(JointState, 'joint_commands')
+    ros.wait_for_subscribers(publisher)
+    q = np.zeros(12)
+    q[2] = 0.05
+    publisher.publish(joint_command(ros, q, np.zeros(12)))
+    wait_for(lambda: abs(bridge.generator.position[2] - 0.05) < 1e-6, 2.0, what='command done')
+    wait_for(lambda: bridge.master.snapshot().hold_reason == 'no command: holding', 1.0,
+             what='hold after command_timeout')
+    response = ros.call(Trigger, '/hardware_bridge/quick_stop')
+    assert response.success
+    wait_for(lambda: all(s == 'SWITCH ON DISABLED' for s in bridge.master.snapshot().drive_state),
+             1.0, what='quick stop: drives switch on disabled')
+    wait_for(lambda: (lambda s: s is not None and values(s)['state'] == 'SWITCH ON DISABLED')(
+        status(diagnostics, 'hardware_bridge: drive feed')), 2.0, what='drive state reported')
+    response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
+    assert response.success, response.message
+    # zero at the current pose: it becomes the straight pose (joint 2 pitch was 0.05 rad)
+    response = ros.call(Trigger, '/hardware_bridge/zero')
+    assert response.success, response.message
+    wait_for(lambda: np.max(np.abs(bridge.master.snapshot().joint_positions)) <= 1 / 2607.6,
+             1.0, what='encoders read zero (within a count) after zeroing')
+    assert np.allclose(bridge.generator.position, 0.0)
+    response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=False))
+    assert response.success and 'disabled' in response.message
+
+
+def test_installed_executable_with_installed_mock_yaml(ros):
+    states = ros.record(JointState, 'joint_states')
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+    with NodeProcess('hardware_bridge', [installed_config('mock.yaml')]) as process:
+        wait_for(lambda: (lambda s: s is not None and s.level != DiagnosticStatus.ERROR
+                          and values(s)['motion_allowed'] == 'true')(
+            status(diagnostics, 'hardware_bridge: bridge')), 20.0,
+            what=f'bridge up and enabled by itself\n{process.output()}')
+        statuses = {s.name for s in diagnostics.last().status}
+        assert len([s for s in statuses if s.startswith('hardware_bridge: drive')]) == 19
+        assert len([s for s in statuses if s.startswith('hardware_bridge: encoder')]) == 6
+        stream = CommandStream(ros, lambda t: sine(max(t, 0.0)))
+        wait_for(lambda: len(states) > 60, 10.0, what='60 joint_states')
+        wait_for(lambda: abs(states.last().position[0]) > 0.05, 3.0, what='joint 1 moving')
+        stream.stop()
+        arrivals = np.array(states.arrival_times[-60:])
+        periods = np.diff(arrivals)
+        print(f'subprocess joint_states: mean {periods.mean() * 1e3:.2f} ms, p99 jitter '
+              f'{np.percentile(np.abs(periods - 0.05), 99) * 1e3:.2f} ms')
+        assert abs(periods.mean() - 0.05) <= 0.05 * 0.02
+        assert process.alive()
+    assert process.process.returncode == 0, process.output()
