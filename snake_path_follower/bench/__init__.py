@@ -25,7 +25,7 @@ FULL = {
 }
 QUICK = {
     'repeats': 1, 'sections': [6, 12, 24, 48, 96], 'points': [20, 200, 2000, 20000],
-    'scaling_budget_s': 0.4, 'sqp': ['analytic', 'numeric'], 'sqp_steps': None,
+    'scaling_budget_s': 0.8, 'sqp': ['analytic', 'numeric'], 'sqp_steps': None,
     'ros_duration_s': 8.0, 'latency_trials': 3, 'sqp_scenarios': ['s_bend'],
 }
 
@@ -44,7 +44,7 @@ def parse_args(argv):
     parser.add_argument('--sections', type=int, nargs='*', help='section counts to scale over')
     parser.add_argument('--points', type=int, nargs='*', help='target point counts')
     parser.add_argument('--scaling-budget', type=float, dest='scaling_budget_s',
-                        help='seconds per scaling run (stops early, marked incomplete)')
+                        help='seconds per sections run (stops early, marked incomplete)')
     parser.add_argument('--sqp', nargs='*', choices=['analytic', 'numeric'],
                         help='SQP gradient variants to run (none: skip the baseline)')
     parser.add_argument('--sqp-steps', type=int, help='cap the SQP steps')
@@ -81,8 +81,9 @@ def run(args):
         results['sqp'], results['comparisons'] = [], []
     sections_rows, exponents = scaling.sections_scaling(
         args.sections, time_budget_s=args.scaling_budget_s) if args.sections else ([], {})
-    points_rows, spread = scaling.points_scaling(
-        args.points, time_budget_s=args.scaling_budget_s) if args.points else ([], None)
+    # The target-point runs always go to the end of the path (a budget would time only their
+    # first, straight part: a different mix of steps for every count).
+    points_rows, spread = scaling.points_scaling(args.points) if args.points else ([], None)
     results['scaling'] = {
         'sections': sections_rows,
         'sections_exponent': exponents,

@@ -23,6 +23,8 @@ TOLERANCE = math.radians(0.01)
 INTERVAL = 0.005
 SCENARIO_NAMES = ('s_bend', 'conic_helix')
 INTERPOLATIONS = ('triangle', 'proportional')
+# Untimed steps before the timed runs: a whole 5 mm S-bend run, a fraction of the long ones.
+WARMUP_STEPS = 300
 
 
 class Scenario:
@@ -91,10 +93,10 @@ def run_follower(scenario, *, interpolation='triangle', use_joint_limits=True, r
 
     limit_steps = max_steps if max_steps is not None else 10 ** 9
     if warmup:
-        # One untimed run of the same case (caches, branch predictors, lazy imports).
+        # Untimed steps of the same case first (caches, lazy set-up, CPU clock ramp-up).
         follower = new_follower()
         warm_started = time.perf_counter()
-        for _ in range(limit_steps):
+        for _ in range(min(limit_steps, WARMUP_STEPS)):
             if follower.done or (time_budget_s is not None
                                  and time.perf_counter() - warm_started > time_budget_s):
                 break

@@ -142,8 +142,11 @@ def render(results):
         else:
             rows = []
             latency = ros.get('path_latency', {})
+            internal = latency.get('planner_internal_ms') or []
             rows.append(['Path -> first joint_commands', latency.get('median_ms'),
-                         latency.get('max_ms'), f"{latency.get('trials')} trials"])
+                         latency.get('max_ms'),
+                         f"{latency.get('trials')} trials; inside the planner (callback -> "
+                         f"publish): {', '.join(_cell(v) for v in internal) or '-'} ms"])
             compute = ros.get('planner_compute', {})
             rows.append(['planner compute per step', compute.get('median_ms'),
                          compute.get('p95_ms'), compute.get('source')])

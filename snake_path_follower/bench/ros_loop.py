@@ -18,6 +18,7 @@ The nodes are started as `ros2 run` would (installed executables), or, where the
 not installed, as `python -m snake_path_follower.nodes.<name>` from this checkout.
 """
 
+import math
 import os
 import signal
 import subprocess
@@ -39,7 +40,8 @@ def empty_result(reason):
     """Return the ros_loop section with every field present and nothing measured."""
     return {
         'skipped': reason,
-        'path_latency': {'median_ms': None, 'max_ms': None, 'trials': 0, 'samples_ms': []},
+        'path_latency': {'median_ms': None, 'max_ms': None, 'trials': 0, 'samples_ms': [],
+                         'planner_internal_ms': []},
         'planner_compute': {'median_ms': None, 'p95_ms': None, 'max_ms': None,
                             'source': None},
         'joint_states': {'mean_ms': None, 'p99_ms': None, 'p99_jitter_ms': None,
@@ -257,6 +259,7 @@ def _measure_nodes(duration_s, latency_trials):
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
     from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from snake_path_follower.core import scenarios
@@ -273,6 +276,7 @@ def _measure_nodes(duration_s, latency_trials):
     commands = []          # arrival times of joint_commands
     states = []            # (arrival, header stamp) of joint_states
     compute_ms = []        # planner diagnostics compute_time_ms while following
+    own_latency = []       # (arrival, planner's own first_command_latency_ms)
 
     def on_command(_msg):
         now = time.perf_counter()
@@ -289,6 +293,13 @@ def _measure_nodes(duration_s, latency_trials):
             if not status.name.endswith(': planner'):
                 continue
             values = {kv.key: kv.value for kv in status.values}
+            try:
+                reported = float(values.get('first_command_latency_ms', 'nan'))
+            except ValueError:
+                reported = math.nan
+            if math.isfinite(reported):
+                with lock:
+                    own_latency.append((time.perf_counter(), reported))
             if status.message == 'following' and 'compute_time_ms' in values:
                 try:
                     with lock:
@@ -299,8 +310,7 @@ def _measure_nodes(duration_s, latency_trials):
     node.create_subscription(JointState, 'joint_commands', on_command, 50)
     node.create_subscription(JointState, 'joint_states', on_state, 50)
     node.create_subscription(DiagnosticArray, 'diagnostics', on_diagnostics, 50)
-    path_publisher = node.create_publisher(
-        __import__('nav_msgs.msg', fromlist=['Path']).Path, 'path', LATCHED_PATH)
+    path_publisher = node.create_publisher(Path, 'path', LATCHED_PATH)
     reset = node.create_client(Trigger, '/planner/reset')
     retract = node.create_client(Trigger, '/planner/retract')
     spinner.start()
@@ -321,6 +331,7 @@ def _measure_nodes(duration_s, latency_trials):
               and path_publisher.get_subscription_count() > 0, 30.0, 'the planner')
 
         latencies = []
+        inside = []
         for trial in range(latency_trials):
             # An idle planner at the entry point: a new path starts a motion (and its first
             # step is computed and sent at once); one still out must be retracted first.
@@ -334,6 +345,13 @@ def _measure_nodes(duration_s, latency_trials):
             _wait(lambda: len(commands) > before, 10.0, f'joint_commands (trial {trial})')
             with lock:
                 latencies.append(commands[before] - sent)
+            # The planner's own share: path callback entry -> first command published.
+            try:
+                _wait(lambda: any(t > sent for t, _ in own_latency), 2.0, 'planner report')
+                with lock:
+                    inside.append(next(v for t, v in own_latency if t > sent))
+            except RuntimeError:
+                pass
 
         # The long run: one S-bend motion (0.2 s steps) while joint_states are recorded.
         _back_to_idle(node, reset, retract, 30.0)
@@ -366,6 +384,7 @@ def _measure_nodes(duration_s, latency_trials):
             'max_ms': float(np.max(latency_ms)) if latencies else None,
             'trials': len(latencies),
             'samples_ms': [float(v) for v in latency_ms],
+            'planner_internal_ms': [float(v) for v in inside],
         },
         'planner_compute': {
             'median_ms': float(np.median(compute)) if compute else None,
