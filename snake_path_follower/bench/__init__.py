@@ -24,7 +24,7 @@ FULL = {
     'ros_duration_s': 60.0, 'latency_trials': 10, 'sqp_scenarios': None,
 }
 QUICK = {
-    'repeats': 1, 'sections': [6, 12, 24, 48, 96], 'points': [20, 200, 2000, 20000],
+    'repeats': 2, 'sections': [6, 12, 24, 48, 96], 'points': [20, 200, 2000, 20000],
     'scaling_budget_s': 0.8, 'sqp': ['analytic', 'numeric'], 'sqp_steps': None,
     'ros_duration_s': 8.0, 'latency_trials': 3, 'sqp_scenarios': ['s_bend'],
 }
