@@ -12,7 +12,7 @@ hardware_bridge:
     heartbeat_timeout: 0.08  # a node whose heartbeat is older than this is stale (s)
     encoder_sync_divider: 5  # encoder modules send their TPDO every Nth SYNC
     encoder_timeout: 0.08  # an encoder whose TPDO is older than this is stale (s)
-    drive_timeout: 0.05  # a drive whose TPDO is older than this is stale (s)
+    drive_timeout: 0.08  # a drive whose TPDO is older than this is stale (s)
     command_timeout: 0.5  # no joint/feed command for this long: hold position (s)
     step_period: 0.2  # command period assumed until command stamps tell it (s)
     auto_enable: false  # enable the drives at start-up without a service call

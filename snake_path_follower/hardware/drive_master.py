@@ -25,6 +25,7 @@ the frame retried; the node never crashes on it.
 from dataclasses import dataclass, field
 import logging
 import struct
+import sys
 import threading
 import time
 from typing import Optional
@@ -85,6 +86,7 @@ class Snapshot:
     sync_running: bool
     send_errors: int
     last_send_error: str
+    late_cycles: int
     setpoints: dict = field(default_factory=dict)
 
 
@@ -120,11 +122,18 @@ class DriveMaster:
         self.drives = [NodeStatus(d.name, d.node_id, 'drive') for d in config.drives]
         self.encoders = [NodeStatus(e.name, e.node_id, 'encoder') for e in config.encoders]
         self.cycles = 0
+        self.late_cycles = 0
+        self._last_cycle = None
 
     # --- life cycle ----------------------------------------------------------------------
     def start(self):
         """Configure every node, start them, start SYNC and the control thread."""
         c = self.config
+        # Python hands the GIL over every 5 ms by default; with a dozen busy threads (rclpy
+        # executors, bus notifiers) a waking control thread could wait 100+ ms for it. 1 ms
+        # keeps the control period and the frame timestamps honest (process-wide setting).
+        if sys.getswitchinterval() > 0.001:
+            sys.setswitchinterval(0.001)
         if self._bus is None:
             self._bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate)
         self.network = canopen.Network(self._bus)
@@ -434,8 +443,18 @@ class DriveMaster:
             self.log.error('CAN send failed (%d so far, retrying): %s', self._send_errors, text)
 
     def _update_health(self, now):
-        """Classify every node (ok / stale / fault); return True when any level changed."""
+        """
+        Classify every node (ok / stale / fault); return True when any level changed.
+
+        A cycle that comes late (the control thread itself was starved) does not turn a node
+        stale: its frames may be waiting, unprocessed, in the receive queue. The next cycle on
+        time decides, so a real silence shows one control period later at most.
+        """
         c = self.config
+        late = self._last_cycle is not None and now - self._last_cycle > 2.5 * c.control_period
+        self._last_cycle = now
+        if late:
+            self.late_cycles += 1
         grace = self._started_at is not None and now - self._started_at < max(
             c.heartbeat_timeout, c.encoder_timeout, c.drive_timeout) + 0.05
         changed = False
@@ -465,6 +484,8 @@ class DriveMaster:
                 else:
                     health, level = 'ok', OK
                     message = state.lower() if state else 'ok'
+                if late and health == 'stale' and node.health == 'ok':
+                    continue  # decided by the next cycle on time
                 if health != node.health or level != node.level:
                     changed = True
                 node.health, node.level, node.message = health, level, message
@@ -514,4 +535,5 @@ class DriveMaster:
             feed_velocity=feed_velocity, sample_time=max(times) if times else None,
             sync_running=self._sync_running,
             send_errors=self._send_errors, last_send_error=self._last_send_error,
+            late_cycles=self.late_cycles,
             setpoints=self.generator.status(now))

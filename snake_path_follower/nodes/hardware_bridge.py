@@ -256,6 +256,7 @@ class HardwareBridge(Node):
             'send_errors': str(snapshot.send_errors),
             'last_send_error': snapshot.last_send_error,
             'sync_running': str(snapshot.sync_running).lower(),
+            'late_control_cycles': str(snapshot.late_cycles),
             'rejected_commands': str(rejected),
             'last_rejection': last_rejection,
             'last_clamp': setpoints['last_clamp'],
