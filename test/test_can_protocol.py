@@ -285,11 +285,35 @@ def test_send_errors_are_retried_and_never_stop_the_master():
 
 
 def test_bus_load_of_the_default_layout():
-    config = BusConfig.from_dict({})
     assert ol.frame_bits(0) == 55 and ol.frame_bits(6) == 115 and ol.frame_bits(8) == 135
-    bits = (ol.frame_bits(0) + len(config.drives) * 2 * ol.frame_bits(6)
-            + len(config.encoders) * ol.frame_bits(8) / config.encoder_sync_divider
-            + (len(config.drives) + len(config.encoders)) * ol.frame_bits(1)
-            * config.control_period / config.heartbeat_period)
-    load = bits / (config.bitrate * config.control_period)
-    assert 0.45 < load < 0.55, load  # 10 ms leaves the bus about half free at 1 Mbit/s
+    load = BusConfig.from_dict({}).bus_load()
+    # 1 SYNC + 19 RPDO + 19 TPDO + 6/5 encoder TPDO + 25 heartbeats / 5 per 10 ms
+    assert load['frames_per_cycle'] == pytest.approx(1 + 19 + 19 + 1.2 + 5)
+    assert load['bits_per_cycle'] == pytest.approx(55 + 38 * 115 + 1.2 * 135 + 5 * 65)
+    assert 0.45 < load['load'] < 0.52  # 10 ms leaves the bus about half free at 1 Mbit/s
+    assert BusConfig.from_dict({'control_period': 0.005}).bus_load()['load'] > 0.9
+
+
+def test_nodes_that_do_not_answer_are_reported_and_nothing_moves():
+    channel = f'test_can_{next(_channels)}'
+    settings = {'interface': 'virtual', 'channel': channel, 'sdo_timeout': 0.05}
+    mock = MockRobot(BusConfig.from_dict({**settings, 'encoder_node_ids': [
+        40, 41, 42, 43, 44, 45]})).start()  # the robot's encoders have other ids
+    config = BusConfig.from_dict(settings)
+    bus = VirtualBus(channel=channel)
+    master = DriveMaster(config, SetpointGenerator(config), bus=bus)
+    try:
+        master.start()
+        master.enable(True)
+        wait_for(lambda: all(s == ol.OPERATION_ENABLED for s in master.snapshot().drive_state),
+                 2.0, what='drives enabled')
+        snapshot = wait_for(lambda: (lambda s: s if 'joint_1 stale' in s.hold_reason else None)(
+            master.snapshot()), 1.0, what='hold because of the missing encoders')
+        missing = [n for n in snapshot.nodes if n.kind == 'encoder']
+        assert all(n.health == 'stale' and 'SDO configuration failed' in n.message
+                   for n in missing)
+        assert not snapshot.motion_allowed
+    finally:
+        master.stop()
+        mock.stop()
+        bus.shutdown()

@@ -159,6 +159,30 @@ class BusConfig:
         return DriveLimits([d.min_counts for d in self.drives],
                            [d.max_counts for d in self.drives])
 
+    def bus_load(self):
+        """
+        Frames and worst-case bus load per control period of this layout.
+
+        Per SYNC: the SYNC (0 bytes), one RPDO and one TPDO per drive (6 bytes each), the
+        encoder TPDOs (8 bytes) every encoder_sync_divider-th SYNC, heartbeats (1 byte) of
+        every node every heartbeat_period; bits with worst-case stuffing (object_layout).
+        """
+        drives, encoders = len(self.drives), len(self.encoders)
+        per_cycle = {
+            'sync': (1.0, ol.frame_bits(0)),
+            'rpdo': (float(drives), ol.frame_bits(ol.DRIVE_RPDO.size)),
+            'drive_tpdo': (float(drives), ol.frame_bits(ol.DRIVE_TPDO.size)),
+            'encoder_tpdo': (encoders / int(self.encoder_sync_divider),
+                             ol.frame_bits(ol.ENCODER_TPDO.size)),
+            'heartbeat': ((drives + encoders) * self.control_period / self.heartbeat_period,
+                          ol.frame_bits(1)),
+        }
+        frames = sum(count for count, _ in per_cycle.values())
+        bits = sum(count * size for count, size in per_cycle.values())
+        return {'frames_per_cycle': frames, 'bits_per_cycle': bits,
+                'load': bits / (self.bitrate * self.control_period),
+                'by_kind': per_cycle}
+
     @classmethod
     def from_dict(cls, given=None):
         """Validate `given` (missing keys take DEFAULTS) and derive drives and encoders."""

@@ -173,10 +173,11 @@ class DriveMaster:
             self._stop.set()
             self._thread.join(timeout=2.0)
             self._thread = None
-            for drive in self.config.drives:
+            for i, drive in enumerate(self.config.drives):
+                target = self._targets[i] if self._targets[i] is not None else 0
                 try:
                     self.network.send_message(drive.rpdo_cob_id,
-                                              ol.DRIVE_RPDO.pack(ol.CW_SHUTDOWN, 0))
+                                              ol.DRIVE_RPDO.pack(ol.CW_SHUTDOWN, target))
                 except (can.CanError, RuntimeError):
                     pass
         if self.network is not None:
@@ -227,7 +228,7 @@ class DriveMaster:
     # --- SDO configuration ---------------------------------------------------------------
     def _configure(self, status, configure):
         node = self.network[status.node_id]
-        for attempt in range(3):
+        for attempt in range(2):
             try:
                 configure(node)
                 status.configured = True
@@ -478,7 +479,7 @@ class DriveMaster:
                 elif node.pdo_time is None or now - node.pdo_time > pdo_timeout:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for TPDO' if grace else 'stale: no TPDO'
-                elif node.nmt_state != ol.NMT_STATE_OPERATIONAL:
+                elif node.nmt_state != ol.NMT_STATE_OPERATIONAL and not grace:
                     health, level = 'stale', ERROR
                     message = f'NMT state 0x{node.nmt_state:02X}, not operational'
                 else:

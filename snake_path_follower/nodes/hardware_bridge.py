@@ -114,10 +114,13 @@ class HardwareBridge(Node):
         self._state_timer = self.create_timer(
             self.get_parameter('joint_states_period').value, self._publish_joint_states,
             callback_group=MutuallyExclusiveCallbackGroup())
-        self._diagnostics_timer = self.create_timer(
-            self.get_parameter('diagnostics_period').value,
-            lambda: self._publish_diagnostics(self.master.snapshot()),
-            callback_group=MutuallyExclusiveCallbackGroup())
+        # Diagnostics go out from a thread of their own: every diagnostics_period, and at once
+        # when the control thread reports a change (it only sets an event, never publishes).
+        self._diagnostics_period = self.get_parameter('diagnostics_period').value
+        self._diagnostics_due = threading.Event()
+        self._diagnostics_stop = threading.Event()
+        self._diagnostics_thread = threading.Thread(
+            target=self._diagnostics_loop, name='bridge_diagnostics', daemon=True)
 
         try:
             self.master.start()
@@ -125,7 +128,8 @@ class HardwareBridge(Node):
             if self.mock is not None:
                 self.mock.stop()
             raise
-        self.master.add_health_callback(self._publish_diagnostics)
+        self.master.add_health_callback(lambda _snapshot: self._diagnostics_due.set())
+        self._diagnostics_thread.start()
         self._can_stopped = False
         self.context.on_shutdown(self._stop_can)  # also when the context goes first
         c = self.config
@@ -220,10 +224,20 @@ class HardwareBridge(Node):
         msg.velocity = [float(v) for v in snapshot.joint_velocities] + [snapshot.feed_velocity]
         self._state_publisher.publish(msg)
 
+    def _diagnostics_loop(self):
+        while not self._diagnostics_stop.is_set():
+            self._diagnostics_due.wait(self._diagnostics_period)
+            self._diagnostics_due.clear()
+            if self._diagnostics_stop.is_set() or not self.context.ok():
+                return
+            try:
+                self._publish_diagnostics(self.master.snapshot())
+            except Exception as error:  # noqa: B902 - e.g. the context went down meanwhile
+                if self.context.ok():
+                    self.get_logger().error(f'diagnostics not published: {error}')
+
     def _publish_diagnostics(self, snapshot):
-        """Publish every status (from the timer, or the control thread on a change)."""
-        if not self.context.ok():
-            return
+        """Publish the bridge's status and one status per drive and encoder."""
         with self._diagnostics_lock:
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
@@ -285,6 +299,10 @@ class HardwareBridge(Node):
         with self._lock:
             stopped, self._can_stopped = self._can_stopped, True
         if not stopped:
+            self._diagnostics_stop.set()
+            self._diagnostics_due.set()
+            if self._diagnostics_thread.is_alive():
+                self._diagnostics_thread.join(timeout=2.0)
             self.master.stop()
             if self.mock is not None:
                 self.mock.stop()
