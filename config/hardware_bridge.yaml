@@ -39,7 +39,7 @@ hardware_bridge:
     feed_direction: 1  # counting direction of the feed drive
     feed_zero_offset: 0.0  # feed drive counts at feed position 0
     feed_travel: [-0.01, 1.2]  # allowed feed position [min, max] (m)
-    max_feed_speed: 0.05  # feed speed limit (m/s)
+    max_feed_speed: 0.15  # feed speed limit (m/s)
     encoder_counts_per_rad: 2607.594587618  # encoder counts per radian
     encoder_directions: [1]  # direction of every encoder channel, pitch/yaw per joint
     encoder_zero_offsets: [0.0]  # encoder counts at angle 0, pitch/yaw per joint (one=all)

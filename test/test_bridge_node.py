@@ -100,6 +100,11 @@ class CommandStream:
         self.ros.node.destroy_timer(self.timer)
 
 
+def mean_period(arrivals):
+    """Mean period as the slope of arrival time over message index (least squares)."""
+    return float(np.polyfit(np.arange(len(arrivals)), arrivals, 1)[0])
+
+
 def sine(t):
     q = np.zeros(12)
     wave = 0.2 * math.sin(math.pi * t)  # 0.5 Hz
@@ -139,7 +144,7 @@ def test_measured_joint_states_follow_the_commands_every_50_ms(ros, bridges):
     assert np.allclose(feed, 0.02 * (published[moving] - start - delay), atol=2e-3)
     # period of joint_states
     periods = np.diff(arrivals[arrivals > start])
-    mean, p99 = periods.mean(), np.percentile(np.abs(periods - 0.05), 99)
+    mean, p99 = mean_period(arrivals[arrivals > start]), np.percentile(np.abs(periods - 0.05), 99)
     print(f'joint_states period: mean {mean * 1e3:.2f} ms, p99 jitter {p99 * 1e3:.2f} ms '
           f'({len(periods)} periods)')
     assert abs(mean - 0.05) <= 0.05 * 0.02
@@ -264,8 +269,9 @@ def test_installed_executable_with_installed_mock_yaml(ros):
         stream.stop()
         arrivals = np.array(states.arrival_times[-60:])
         periods = np.diff(arrivals)
-        print(f'subprocess joint_states: mean {periods.mean() * 1e3:.2f} ms, p99 jitter '
+        mean = mean_period(arrivals)
+        print(f'subprocess joint_states: mean {mean * 1e3:.2f} ms, p99 jitter '
               f'{np.percentile(np.abs(periods - 0.05), 99) * 1e3:.2f} ms')
-        assert abs(periods.mean() - 0.05) <= 0.05 * 0.02
+        assert abs(mean - 0.05) <= 0.05 * 0.02
         assert process.alive()
     assert process.process.returncode == 0, process.output()
