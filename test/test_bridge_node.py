@@ -14,6 +14,7 @@ Stated tolerances (mock: drive lag 20 ms, encoders every 50 ms, 14-bit encoders)
 
 import itertools
 import math
+import socket
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -275,3 +276,27 @@ def test_installed_executable_with_installed_mock_yaml(ros):
         assert abs(mean - 0.05) <= 0.05 * 0.02
         assert process.alive()
     assert process.process.returncode == 0, process.output()
+
+
+def _socketcan_available():
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
+@pytest.mark.skipif(_socketcan_available(), reason='this machine has SocketCAN: can0 may exist')
+def test_robot_config_without_socketcan_exits_with_the_reason():
+    with NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml')]) as process:
+        wait_for(lambda: not process.alive(), 20.0, what='exit without SocketCAN')
+        assert process.process.returncode == 1
+        assert "cannot open socketcan channel 'can0'" in process.output()
+
+
+def test_invalid_parameters_exit_with_the_reason():
+    with NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
+                     {'control_period': 0.0123456}) as process:
+        wait_for(lambda: not process.alive(), 20.0, what='exit on invalid parameters')
+        assert process.process.returncode == 1
+        assert 'invalid parameters: control_period' in process.output()

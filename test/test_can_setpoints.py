@@ -140,7 +140,7 @@ def test_counts_round_trip_through_reset_and_zeroing():
 def test_config_rejects_what_the_bus_cannot_do():
     with pytest.raises(ConfigError, match='encoder_timeout'):
         BusConfig.from_dict({'encoder_sync_divider': 20})
-    with pytest.raises(ValueError, match='0x60C2'):
+    with pytest.raises(ConfigError, match='0x60C2'):
         BusConfig.from_dict({'control_period': 0.0123456})
     with pytest.raises(ConfigError, match='distinct'):
         BusConfig.from_dict({'feed_node_id': 1})

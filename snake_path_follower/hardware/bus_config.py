@@ -224,7 +224,10 @@ class BusConfig:
         n = len(v['link_lengths'])
         if n < 1:
             raise ConfigError('link_lengths needs at least one link')
-        ol.interpolation_period(v['control_period'])  # raises if not representable
+        try:
+            ol.interpolation_period(v['control_period'])
+        except ValueError as error:
+            raise ConfigError(f'control_period: {error}') from None
         if int(v['encoder_sync_divider']) < 1 or int(v['encoder_sync_divider']) > 240:
             raise ConfigError('encoder_sync_divider must be 1..240 (CiA 301 transmission type)')
         if v['heartbeat_timeout'] <= v['heartbeat_period']:

@@ -135,7 +135,11 @@ class DriveMaster:
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)
         if self._bus is None:
-            self._bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate)
+            try:
+                self._bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate)
+            except (OSError, can.CanError) as error:
+                raise can.CanInitializationError(
+                    f'cannot open {c.interface} channel {c.channel!r}: {error}') from error
         self.network = canopen.Network(self._bus)
         self.network.NOTIFIER_CYCLE = 0.1  # receive timeout: bounds the time stop() takes
         for drive in c.drives:
