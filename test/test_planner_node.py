@@ -2,6 +2,7 @@
 
 import math
 import time
+import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -44,23 +45,29 @@ def s_bend_points():
 
 
 class Rig:
-    """A planner node in the harness with recordings of everything it publishes."""
+    """
+    A planner node in the harness with recordings of everything it publishes.
+
+    Each rig has a namespace of its own: the latched path of the test before (whose
+    participant may linger a moment in DDS discovery) must not reach this planner.
+    """
 
     def __init__(self, ros, **parameters):
         parameters.setdefault('step_period', STEP_PERIOD)
         self.ros = ros
+        self.ns = ns = f'/rig_{uuid.uuid4().hex[:8]}'
         self.node = ros.add_node(Planner(
-            context=ros.context,
+            context=ros.context, namespace=ns,
             parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()]))
-        self.joints = ros.record(JointState, 'joint_commands', DEEP)
-        self.feed = ros.record(JointState, 'feed_command', DEEP)
-        self.diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
-        self.markers = ros.record(MarkerArray, 'planner/markers')
-        self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
+        self.joints = ros.record(JointState, f'{ns}/joint_commands', DEEP)
+        self.feed = ros.record(JointState, f'{ns}/feed_command', DEEP)
+        self.diagnostics = ros.record(DiagnosticArray, f'{ns}/diagnostics', DEEP)
+        self.markers = ros.record(MarkerArray, f'{ns}/planner/markers')
+        self.paths = ros.publisher(Path, f'{ns}/path', LATCHED_PATH)
         ros.wait_for_subscribers(self.paths)
         # One client per service, matched before any motion (a client made and used at once
         # can lose its first request while topics are busy).
-        self.clients = {name: ros.node.create_client(Trigger, f'planner/{name}')
+        self.clients = {name: ros.node.create_client(Trigger, f'{ns}/planner/{name}')
                         for name in ('pause', 'resume', 'retract', 'reset')}
         for name, client in self.clients.items():
             wait_for(client.service_is_ready, 10.0, what=f'service planner/{name}')
@@ -85,9 +92,14 @@ class Rig:
         return values
 
     def wait_state(self, state, timeout=DEADLINE):
+        """Wait for `state` and for every command published until then to be recorded."""
         wait_for(lambda: self.status().get('message') == state, timeout,
                  what=f'planner state {state!r} (last {self.status().get("message")!r})')
-        return self.status()
+        status = self.status()
+        count = int(status['commands'])
+        wait_for(lambda: len(self.joints) >= count and len(self.feed) >= count, timeout,
+                 what=f'{count} commands recorded')
+        return status
 
     def wait_rejected(self, count, timeout=DEADLINE):
         wait_for(lambda: int(self.status().get('paths_rejected', 0)) >= count, timeout,
@@ -373,3 +385,33 @@ def test_invalid_start_parameters_refused(ros):
         Planner(context=ros.context,
                 parameter_overrides=[Parameter('step_period', value=0.0)])
     assert PlannerConfig().check() == PlannerConfig()
+
+
+def test_the_same_path_sent_again_and_again_changes_nothing(ros):
+    rig = Rig(ros)
+    points = s_bend_points()
+    rig.publish(points)
+    for count in (30, 60, 90):  # as a path_publisher with a publish_period would
+        wait_for(lambda: len(rig.feed) > count, DEADLINE, what=f'{count} steps')
+        rig.publish(points)
+    status = rig.wait_state('done')
+    rig.publish(points)
+    wait_for(lambda: int(rig.status().get('paths_accepted', 0)) == 5, DEADLINE,
+             what='path re-sent after done accepted')
+    status = rig.status()
+    assert status['message'] == 'done' and status['stop_reason'] == 'end of path'
+    positions, _, feed, _ = rig.commands()
+    expected, _ = offline_run(points)
+    assert len(positions) == len(expected)
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-9)
+    np.testing.assert_allclose(feed, expected[:, -1], atol=1e-9)
+
+
+def test_without_the_method_s_limits_the_commands_are_still_clamped(ros):
+    rig = Rig(ros, use_joint_limits=False)
+    rig.publish(s_bend_points())
+    status = rig.wait_state('done')
+    assert_within_limits(rig)
+    # The unlimited method bends 35.9 deg on R = 300 mm: reported, and clamped on output.
+    assert math.degrees(float(status['max_bending_rad'])) == pytest.approx(35.92, abs=0.05)
+    assert int(status['clamped_steps']) > 0 and status['level'] == DiagnosticStatus.WARN

@@ -52,6 +52,8 @@ def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
         wait_for(lambda: planner_status(diagnostics).get('message') == 'done', DEADLINE,
                  what='S-bend done')
         status = planner_status(diagnostics)
+        wait_for(lambda: len(joints) >= int(status['commands']), DEADLINE,
+                 what='every command recorded')
         assert status['stop_reason'] == 'end of path'
         positions = np.array([m.position for m in joints.messages])
         assert len(positions) == int(status['steps']) > 150
@@ -65,7 +67,8 @@ def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
         assert response.success
         wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
                  what='retracted')
-        assert feed.last().position[0] == 0.0
+        # Topics are not ordered against each other: the last feed commands may come later.
+        wait_for(lambda: feed.last().position[0] == 0.0, DEADLINE, what='feed back at 0')
         assert planner.alive()
     assert planner.process.returncode == 0
 

@@ -11,7 +11,8 @@ Publishes, one of each per step while a motion is on (following, paused: hold, r
     feed_command      sensor_msgs/JointState `feed` (m, m/s)
 and
     diagnostics       diagnostic_msgs/DiagnosticArray, status `<node name>: planner`, message =
-                      state (idle / following / paused / done / retracting / error)
+                      state (idle / following / paused / done / retracting / error); on every
+                      change, every 0.1 s at most while moving, every 1 s otherwise
     ~/markers         visualization_msgs/MarkerArray: path, body, joints
 Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
 Parameters: see config/planner.yaml; invalid values are refused with the reason.
@@ -48,6 +49,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 DEFAULTS = PlannerConfig()
 REPORT_PERIOD = 1.0  # s: diagnostics while nothing moves
+STEP_REPORT_PERIOD = 0.1  # s: diagnostics while moving at most this often (and on changes)
 MARKER_PERIOD = 0.1  # s: markers at most this often
 
 
@@ -139,6 +141,7 @@ class Planner(Node):
         self.create_timer(MARKER_PERIOD, self._publish_markers,
                           callback_group=self._report_group)
         self._marker_version = None
+        self._diagnostics_sent = -math.inf
         self._path_received = None
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
@@ -204,8 +207,11 @@ class Planner(Node):
         self.first_command_latency = time.perf_counter() - self._path_received
 
     def _on_step(self):
+        state = self._session.state
         command = self._session.step(emit=self._publish_command)
-        if command is not None:
+        if command is not None and (
+                self._session.state != state
+                or time.monotonic() - self._diagnostics_sent >= STEP_REPORT_PERIOD):
             self._publish_diagnostics()
 
     def _publish_command(self, command):
@@ -257,8 +263,10 @@ class Planner(Node):
             'unconverged_steps': str(stats.unconverged_steps),
             'compute_time_ms': f'{stats.compute_time * 1e3:.4f}',
             'max_compute_time_ms': f'{stats.max_compute_time * 1e3:.4f}',
+            'mean_compute_time_ms': f'{stats.total_compute_time / max(stats.steps, 1) * 1e3:.4f}',
             'first_command_latency_ms': f'{self.first_command_latency * 1e3:.4f}',
             'steps': str(stats.steps),
+            'commands': str(stats.commands),
             'max_bending_rad': f'{stats.max_bending:.6f}',
             'clamped_steps': str(stats.clamped_steps),
             'max_joint_change_rad': f'{stats.max_joint_change:.6g}',
@@ -267,6 +275,7 @@ class Planner(Node):
             'last_rejected_path': stats.last_rejected,
             'error': stats.error,
         }
+        self._diagnostics_sent = time.monotonic()
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status.append(DiagnosticStatus(

@@ -164,12 +164,14 @@ class Stats:
     """Counters and last-step figures reported on diagnostics."""
 
     steps: int = 0
+    commands: int = 0
     iterations: int = 0
     total_iterations: int = 0
     converged: bool = True
     unconverged_steps: int = 0
     compute_time: float = 0.0
     max_compute_time: float = 0.0
+    total_compute_time: float = 0.0
     tip_deviation: float = 0.0
     body_deviation: float = 0.0
     max_tip_deviation: float = 0.0
@@ -478,6 +480,7 @@ class PlannerSession:
         stats.unconverged_steps += 0 if stats.converged else 1
         stats.compute_time = elapsed
         stats.max_compute_time = max(stats.max_compute_time, elapsed)
+        stats.total_compute_time += elapsed
         stats.tip_deviation = float(arrangement.tip_deviation)
         stats.body_deviation = float(arrangement.body_deviation)
         stats.max_tip_deviation = max(stats.max_tip_deviation, stats.tip_deviation)
@@ -503,6 +506,7 @@ class PlannerSession:
             yaw_velocity=(yaw - self._yaw) / period,
             feed_velocity=(feed - self._feed) / period)
         self._pitch, self._yaw, self._feed = command.pitch, command.yaw, command.feed
+        self.stats.commands += 1
         return command
 
     # ---------------------------------------------------------------- services
