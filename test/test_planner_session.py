@@ -103,3 +103,13 @@ def test_a_join_overtaken_by_steps_is_redone():
     # Three optimistic tries were overtaken, the fourth ran under the lock.
     assert len(calls) == 4 and status['stats'].steps == 4 and status['state'] == FOLLOWING
     assert status['tip_arc_length'] == pytest.approx(4 * 0.005, abs=2e-3)
+
+
+def test_a_path_starting_near_the_entry_point_is_joined_there():
+    session = PlannerSession(PlannerConfig())
+    offset = line(0.2) + [0.0, 0.004, 0.0]  # 4 mm beside the feed axis: within 10 mm
+    result = session.submit_path(offset)
+    assert result.accepted and session.state == FOLLOWING
+    np.testing.assert_allclose(session.status()['path_points'][0], [0.0, 0.0, 0.0])
+    too_far = PlannerSession(PlannerConfig()).submit_path(line(0.2) + [0.0, 0.02, 0.0])
+    assert not too_far.accepted and 'entry point' in too_far.reason

@@ -6,8 +6,6 @@ angles become sensor_msgs/JointState commands with the names of the ROS interfac
 (`joint_<i>_pitch`, `joint_<i>_yaw` for i = 1..n from the base, then `feed`).
 """
 
-import math
-
 import numpy as np
 from sensor_msgs.msg import JointState
 
@@ -32,16 +30,17 @@ def check_path_frame(msg, frame_id):
     Raise PathMessageError unless the path and every stamped pose are in `frame_id`.
 
     An empty frame on a pose means "the path's frame" (nav2 planners leave it so); an empty
-    frame on the path itself is refused, since no frame can be assumed safely.
+    frame on the path itself is refused, since no frame can be assumed safely. A leading '/'
+    (ROS 1 style) names the same frame, as in tf2.
     """
     if not msg.header.frame_id:
         raise PathMessageError(f"path has an empty frame_id (expected '{frame_id}')")
-    if msg.header.frame_id != frame_id:
+    if msg.header.frame_id.lstrip('/') != frame_id.lstrip('/'):
         raise PathMessageError(
             f"path is in frame '{msg.header.frame_id}', expected '{frame_id}' "
             '(transform it first or set the frame_id parameter)')
     for index, pose in enumerate(msg.poses):
-        if pose.header.frame_id and pose.header.frame_id != frame_id:
+        if pose.header.frame_id and pose.header.frame_id.lstrip('/') != frame_id.lstrip('/'):
             raise PathMessageError(
                 f"pose {index} is in frame '{pose.header.frame_id}', expected '{frame_id}'")
 
@@ -84,19 +83,3 @@ def joint_state(names, positions, velocities, stamp):
     msg.position = [float(v) for v in positions]
     msg.velocity = [float(v) for v in velocities]
     return msg
-
-
-def joint_state_values(msg, names):
-    """Positions and velocities (NaN where absent) of `names` in a JointState, as arrays."""
-    index = {name: i for i, name in enumerate(msg.name)}
-    positions = np.full(len(names), math.nan)
-    velocities = np.full(len(names), math.nan)
-    for k, name in enumerate(names):
-        i = index.get(name)
-        if i is None:
-            continue
-        if i < len(msg.position):
-            positions[k] = msg.position[i]
-        if i < len(msg.velocity):
-            velocities[k] = msg.velocity[i]
-    return positions, velocities
