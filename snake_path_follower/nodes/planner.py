@@ -51,6 +51,7 @@ DEFAULTS = PlannerConfig()
 REPORT_PERIOD = 1.0  # s: diagnostics while nothing moves
 STEP_REPORT_PERIOD = 0.1  # s: diagnostics while moving at most this often (and on changes)
 MARKER_PERIOD = 0.1  # s: markers at most this often
+LOG_THROTTLE = 1.0  # s: path accepted/rejected log lines at most this often
 
 
 def _range(low, high):
@@ -193,11 +194,13 @@ class Planner(Node):
             result = self._session.reject(f'path not usable: {type(error).__name__}: {error}')
         if result.accepted:
             status = self._session.status()
+            # Throttled: online planners re-send paths often; diagnostics count every one.
             self.get_logger().info(
                 f'path of {len(msg.poses)} poses accepted ({status["path_length"]:.3f} m '
-                f'to follow), {status["state"]}')
+                f'to follow), {status["state"]}', throttle_duration_sec=LOG_THROTTLE)
         else:
-            self.get_logger().warning(f'path rejected: {result.reason}')
+            self.get_logger().warning(f'path rejected: {result.reason}',
+                                      throttle_duration_sec=LOG_THROTTLE)
         self._publish_diagnostics()
 
     def _emit_first(self, command):
