@@ -293,8 +293,10 @@ def test_too_tight_path_followed_within_limits_with_the_shortfall_reported(ros):
                                  np.zeros_like(angle)]))
     status = rig.wait_state('done')
     assert_within_limits(rig)
-    assert float(status['max_tip_deviation_m']) > 0.005 or int(status['unconverged_steps'])
-    assert status['level'] == DiagnosticStatus.WARN or float(status['max_tip_deviation_m']) > 0
+    # The shortfall is reported: steps that had to leave the path, and by how much.
+    assert int(status['unconverged_steps']) > 0 and status['converged'] == 'false'
+    assert float(status['max_tip_deviation_m']) > 0.05
+    assert status['level'] == DiagnosticStatus.WARN
 
 
 def test_path_longer_than_the_reach_stops_at_the_feed_stroke(ros):
