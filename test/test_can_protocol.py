@@ -155,11 +155,23 @@ def test_sync_rate_and_pdo_layout(rig):
         rpdos = [d for t, d in rig.recorder.of(drive.rpdo_cob_id) if t0 <= t < t1]
         tpdos = [d for t, d in rig.recorder.of(drive.tpdo_cob_id) if t0 <= t < t1]
         assert {len(d) for d in rpdos} == {6} and {len(d) for d in tpdos} == {6}
-        # one RPDO and one TPDO per control period (the master's loop and SYNC are
-        # separate clocks: allow a frame of phase slip)
-        assert abs(len(rpdos) - n_sync) <= 2 and abs(len(tpdos) - n_sync) <= 2
+        # one RPDO and one TPDO per control period
+        assert abs(len(rpdos) - n_sync) <= 1 and abs(len(tpdos) - n_sync) <= 1
         statusword, position = struct.unpack('<Hl', tpdos[-1])
         assert ol.decode_state(statusword) == ol.READY_TO_SWITCH_ON  # disabled: shutdown
+    # the master answers every SYNC with exactly one target per drive before the next SYNC
+    # (phase-locked to the TPDOs; frames in the order the bus carried them)
+    sequence = [c for t, c, _ in rig.recorder.every() if t0 <= t < t1]
+    feed_rpdo = rig.config.drives[-1].rpdo_cob_id
+    counts, current = [], None
+    for cob_id in sequence:
+        if cob_id == ol.SYNC_COB_ID:
+            if current is not None:
+                counts.append(current)
+            current = 0
+        elif cob_id == feed_rpdo and current is not None:
+            current += 1
+    assert counts.count(1) >= 0.95 * len(counts), counts
     for encoder in rig.config.encoders:
         tpdos = [d for t, d in rig.recorder.of(encoder.tpdo_cob_id) if t0 <= t < t1]
         assert {len(d) for d in tpdos} == {8}

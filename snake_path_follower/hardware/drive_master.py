@@ -3,7 +3,8 @@ CANopen master of the snake: CiA 402 drives in CSP and joint encoder modules (no
 
 Threads and who owns what:
 - the control thread (this module) is the only one that sends on the bus once the master runs:
-  every control period it sends one RPDO (controlword + target position) to every drive;
+  once per SYNC (woken by the drives' TPDOs that answer it) it sends one RPDO (controlword +
+  target position) to every drive;
 - the SYNC comes from python-can's periodic send (`network.sync.start`; kernel-timed on
   SocketCAN), never from a Python loop; the control thread restarts it if it stopped;
 - canopen's Notifier thread only receives: TPDOs, heartbeats and EMCYs are decoded and handed
@@ -104,6 +105,7 @@ class DriveMaster:
         self._lock = threading.Lock()  # state handed over by the Notifier thread
         self._control_lock = threading.Lock()  # one control cycle / zeroing at a time
         self._stop = threading.Event()
+        self._tpdo_event = threading.Event()
         self._thread = None
         self._goal = ol.GOAL_DISABLED
         self._fault_reset_armed = False
@@ -123,6 +125,7 @@ class DriveMaster:
         self.encoders = [NodeStatus(e.name, e.node_id, 'encoder') for e in config.encoders]
         self.cycles = 0
         self.late_cycles = 0
+        self._sample_time = None
         self._last_cycle = None
 
     # --- life cycle ----------------------------------------------------------------------
@@ -175,6 +178,7 @@ class DriveMaster:
         if self._thread is not None:
             self._goal = ol.GOAL_DISABLED
             self._stop.set()
+            self._tpdo_event.set()
             self._thread.join(timeout=2.0)
             self._thread = None
             for i, drive in enumerate(self.config.drives):
@@ -294,6 +298,7 @@ class DriveMaster:
         with self._lock:
             status.previous_position, status.previous_pdo_time = status.position, status.pdo_time
             status.statusword, status.position, status.pdo_time = statusword, position, now
+        self._tpdo_event.set()  # wakes the control thread: a SYNC was answered
 
     def _on_encoder_tpdo(self, status, data):
         if len(data) < ol.ENCODER_TPDO.size:
@@ -337,20 +342,31 @@ class DriveMaster:
                 self._send_error(f'SYNC restart: {error}')
 
     def _run(self):
+        """
+        One cycle per SYNC: triggered by the first drive TPDO that answers a SYNC.
+
+        SYNC -> TPDOs in -> setpoints -> RPDOs out before the next SYNC, so every drive gets
+        exactly one target per SYNC period (a free-running Python clock would drift against the
+        SYNC and sometimes send two targets in one period and none in the next, which the
+        drives turn into velocity ripple). TPDOs of the same SYNC are ignored for half a period
+        after a cycle; without any TPDO (no drive answering) the loop runs every 1.5 periods.
+        """
         period = self.config.control_period
-        deadline = time.monotonic()
+        last = time.monotonic()
         while not self._stop.is_set():
-            deadline += period
+            self._tpdo_event.wait(max(0.0, last + 1.5 * period - time.monotonic()))
+            if self._stop.is_set():
+                break
+            last = time.monotonic()
             try:
                 with self._control_lock:
-                    self._cycle(time.monotonic())
+                    self._cycle(last)
             except Exception:  # noqa: B902 - the control loop must survive anything
                 self.log.exception('control cycle failed; holding')
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            elif delay < -period:
-                deadline = time.monotonic()  # overran: skip, do not burst
+            holdoff = last + 0.5 * period - time.monotonic()
+            if holdoff > 0:
+                self._stop.wait(holdoff)
+            self._tpdo_event.clear()
 
     def _cycle(self, now):
         self.cycles += 1
@@ -374,7 +390,7 @@ class DriveMaster:
                 motion = False
                 self._hold_reason = f'measured cable lengths inconsistent: {error}'
         if motion:
-            counts = self.generator.step(now)
+            counts = self.generator.step(self._setpoint_time(now))
             self._hold_reason = ('no command: holding' if self.generator.command_timed_out(now)
                                  else '')
         else:
@@ -415,6 +431,26 @@ class DriveMaster:
                     callback(snapshot)
                 except Exception:  # noqa: B902 - a callback must not stop the control loop
                     self.log.exception('health callback failed')
+
+    def _setpoint_time(self, now):
+        """
+        Time the setpoints of this cycle are sampled at: on the SYNC grid, not `now`.
+
+        Cycles start when the TPDOs arrive, which jitters by milliseconds; the drives apply
+        the targets at the (kernel-timed) SYNC. Sampling the trajectory at cycle times would
+        turn that jitter into velocity ripple (3 ms in 10 ms = 30 %), so the sample time
+        advances by whole SYNC periods, re-anchored when it is more than a period off.
+        """
+        period = self.config.control_period
+        previous = self._sample_time
+        if previous is None or abs(now - previous) > 10 * period:
+            sample = now
+        else:
+            sample = previous + max(1, round((now - previous) / period)) * period
+            if abs(sample - now) > period:
+                sample = now
+        self._sample_time = sample
+        return sample
 
     def _send_frames(self, frames):
         failed = []
@@ -501,6 +537,7 @@ class DriveMaster:
         """Copy of the master's view: node health, measured joints and feed, hold reason."""
         now = time.monotonic()
         n = len(self.encoders)
+        encoder_period = self.config.control_period * int(self.config.encoder_sync_divider)
         with self._lock:
             nodes = [NodeStatus(**vars(node)) for node in self.drives + self.encoders]
             goal = self._goal
@@ -514,11 +551,15 @@ class DriveMaster:
                     raw[2 * j], raw[2 * j + 1] = e.pitch, e.yaw
                 if e.previous_pitch is not None:
                     previous[2 * j], previous[2 * j + 1] = e.previous_pitch, e.previous_yaw
-                    dt[2 * j:2 * j + 2] = e.pdo_time - e.previous_pdo_time
+                    if now - e.pdo_time <= self.config.encoder_timeout:  # else: stale, 0
+                        dt[2 * j:2 * j + 2] = _sample_interval(
+                            e.pdo_time - e.previous_pdo_time, encoder_period)
             feed_drive = self.drives[-1]
             feed_counts, feed_previous = feed_drive.position, feed_drive.previous_position
-            feed_dt = ((feed_drive.pdo_time - feed_drive.previous_pdo_time)
-                       if feed_drive.previous_pdo_time is not None else None)
+            feed_dt = (_sample_interval(feed_drive.pdo_time - feed_drive.previous_pdo_time,
+                                        self.config.control_period)
+                       if feed_drive.previous_pdo_time is not None
+                       and now - feed_drive.pdo_time <= self.config.drive_timeout else None)
             zero, sign = self._encoder_zero.copy(), self._encoder_sign
             times = [e.pdo_time for e in self.encoders if e.pdo_time is not None]
         scale = 1.0 / self.config.encoder_counts_per_rad
@@ -542,3 +583,13 @@ class DriveMaster:
             send_errors=self._send_errors, last_send_error=self._last_send_error,
             late_cycles=self.late_cycles,
             setpoints=self.generator.status(now))
+
+
+def _sample_interval(received_gap, period):
+    """
+    Time between two synchronous samples: a whole number of SYNC-derived periods.
+
+    The devices sample at the SYNC, so the true interval is a multiple of the period; the
+    receive times only tell how many periods (their jitter would make velocity spikes).
+    """
+    return max(1, round(received_gap / period)) * period

@@ -5,9 +5,12 @@ Interpolation: every command (position to reach one command period after its sta
 at that point) starts a cubic Hermite segment from the current setpoint state (position and
 velocity) to the command, lasting one command period; the period is taken from the stamps of
 consecutive commands (arrival times where stamps do not help; `step_period` before the second
-command). Setpoint position and velocity therefore stay continuous from one command to the
-next. When the next command is late the setpoint goes on with the commanded velocity for half
-a period more, then holds; after `command_timeout` without commands it is reported as a hold.
+command), and the segment ends one period after the command's stamp (so transport delays do not
+stretch or squeeze the segments); period and due times are smoothed (a phase-locked loop on
+the command grid) so that jitter of the sender does not ripple the velocity. Setpoint
+position and velocity therefore stay continuous from one command to the next. When the next
+command is late the setpoint goes on with the commanded velocity for half a period more, then
+holds; after `command_timeout` without commands it is reported as a hold.
 
 Clamping (every clamp is counted and reported, never silent):
 - a command beyond the cone joint limit is pulled back radially (in pitch/yaw) onto the limit;
@@ -132,20 +135,45 @@ class _CommandStream:
         self.last_arrival = None
         self.last_position = None
         self.period = default_period
+        self.due = None
+        self._steady = False
 
     def period_for(self, stamp, arrival):
-        """Estimate the command period from stamps (or arrivals) of consecutive commands."""
-        period = None
+        """
+        Estimate the command period from stamps (or arrivals) of consecutive commands.
+
+        Smoothed (the planner's steps are on a fixed grid; its stamps jitter with its
+        scheduling): a delta within 30 % of the estimate moves it by a fifth of the difference,
+        any other delta (first command, new rate, pause) is taken as it is.
+        """
+        delta = None
         if self.last_stamp is not None and stamp is not None:
             delta = stamp - self.last_stamp
-            if 1e-3 < delta <= self.timeout:
-                period = delta
-        if period is None and self.last_arrival is not None:
+        if (delta is None or not 1e-3 < delta <= self.timeout) and self.last_arrival is not None:
             delta = arrival - self.last_arrival
-            if 1e-3 < delta <= self.timeout:
-                period = delta
-        self.period = period if period is not None else self.default_period
+        if delta is None or not 1e-3 < delta <= self.timeout:
+            self.period, self._steady = self.default_period, False
+        elif self._steady and abs(delta - self.period) < 0.3 * self.period:
+            self.period += 0.2 * (delta - self.period)
+        else:
+            self.period, self._steady = delta, True
         return self.period
+
+    def due_time(self, measured, now):
+        """
+        When this command's position is due, phase-locked to the command grid.
+
+        `measured` (stamp + period) jitters with the sender; the previous due time plus one
+        period is the prediction, corrected by a fifth of the difference (a first-order
+        phase-locked loop); far off (start, pause) the measurement is taken as it is.
+        """
+        predicted = None if self.due is None else self.due + self.period
+        if predicted is not None and abs(measured - predicted) < 0.5 * self.period:
+            due = predicted + 0.2 * (measured - predicted)
+        else:
+            due = measured
+        self.due = max(due, now + 0.25 * self.period)
+        return self.due
 
     def timed_out(self, now):
         return self.last_arrival is None or now - self.last_arrival > self.timeout
@@ -211,8 +239,9 @@ class SetpointGenerator:
             target = np.empty_like(position)
             target[0::2], target[1::2] = pitch, yaw
             start = self._segment_start(now)
-            stream.segment = HermiteSegment(start, now + period - start, self.position,
-                                            self.velocity, target, velocity)
+            due = stream.due_time(self._end_time(stamp, now, period), now)
+            stream.segment = HermiteSegment(start, due - start, self.position, self.velocity,
+                                            target, velocity)
             stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
 
     def command_feed(self, position, velocity=None, stamp=None, now=None):
@@ -230,14 +259,30 @@ class SetpointGenerator:
                              f'travel {self.feed_travel}: clamped', now)
                 velocity = 0.0
             start = self._segment_start(now)
-            stream.segment = HermiteSegment(start, now + period - start, [self.feed],
+            due = stream.due_time(self._end_time(stamp, now, period), now)
+            stream.segment = HermiteSegment(start, due - start, [self.feed],
                                             [self.feed_velocity], [target], [float(velocity)])
             stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
+
+    @staticmethod
+    def _end_time(stamp, now, period):
+        """
+        When the command's position is due (monotonic): one period after its stamp.
+
+        The stamp (ROS time = wall clock here) removes the transport delay from the timing;
+        a stamp that is in the future or older than half a period (other clock, sim time, a
+        test's made-up stamps) is not trusted and the arrival time stands in for it.
+        """
+        if stamp is not None:
+            age = time.time() - stamp
+            if 0.0 <= age <= 0.5 * period:
+                return now + period - age
+        return now + period
 
     def _segment_start(self, now):
         """Start a segment where the setpoint state is: at the last step (not later)."""
         last = self._last_step
-        return last if last is not None and now - self.dt <= last <= now else now
+        return last if last is not None and abs(now - last) <= self.dt else now
 
     # --- control thread ------------------------------------------------------------------
     def reset_from_counts(self, counts):
