@@ -258,6 +258,35 @@ def test_setpoints_go_out_as_target_positions(rig):
     assert np.all(np.abs(snapshot.joint_positions[1:]) < 2e-3)
 
 
+def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(rig):
+    """Continuity on the bus: 20 mm/s of feed = 200 counts per 10 ms SYNC, every SYNC."""
+    rig.master.enable(True)
+    wait_for(rig.enabled, 2.0, what='enabled')
+    start = time.monotonic()
+    done = threading.Event()
+
+    def planner():  # a 50 ms command stream, paced by deadlines
+        k = 0
+        while not done.is_set():
+            t = time.monotonic() - start
+            rig.generator.command_feed(0.02 * (t + 0.05), 0.02, stamp=time.time())
+            k += 1
+            done.wait(max(0.0, start + 0.05 * k - time.monotonic()))
+    thread = threading.Thread(target=planner)
+    thread.start()
+    try:
+        feed = rig.config.drives[-1]
+        wait_for(lambda: len(rig.recorder.of(feed.rpdo_cob_id, start + 0.5)) > 100, 5.0,
+                 what='1 s of feed targets after the start-up transient')
+    finally:
+        done.set()
+        thread.join()
+    targets = [struct.unpack('<Hl', d)[1] for _, d in rig.recorder.of(feed.rpdo_cob_id,
+                                                                     start + 0.5)][:100]
+    steps = np.diff(targets)
+    assert np.percentile(steps, 5) >= 190 and np.percentile(steps, 95) <= 210, steps
+
+
 def test_lost_heartbeat_and_silent_encoder_hold_and_recover(rig):
     rig.master.enable(True)
     wait_for(rig.enabled, 2.0, what='enabled')
