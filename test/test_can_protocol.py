@@ -287,6 +287,20 @@ def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(rig):
     assert np.percentile(steps, 5) >= 190 and np.percentile(steps, 95) <= 210, steps
 
 
+def test_cable_elasticity_of_the_mock_shows_in_the_encoders():
+    rig = Rig(mock_cable_elasticity=0.2)  # a fifth of every length change lost to stretch
+    try:
+        rig.master.enable(True)
+        wait_for(rig.enabled, 2.0, what='enabled')
+        command = np.zeros(12)
+        command[0] = 0.1
+        rig.generator.command_joints(command, np.zeros(12))
+        wait_for(lambda: abs(rig.master.snapshot().joint_positions[0] - 0.08) < 0.003, 2.0,
+                 what='joint 1 short of its command by the stretch (0.08 rad)')
+    finally:
+        rig.close()
+
+
 def test_lost_heartbeat_and_silent_encoder_hold_and_recover(rig):
     rig.master.enable(True)
     wait_for(rig.enabled, 2.0, what='enabled')
