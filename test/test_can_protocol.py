@@ -281,8 +281,8 @@ def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(rig):
     finally:
         done.set()
         thread.join()
-    targets = [struct.unpack('<Hl', d)[1] for _, d in rig.recorder.of(feed.rpdo_cob_id,
-                                                                     start + 0.5)][:100]
+    frames = rig.recorder.of(feed.rpdo_cob_id, start + 0.5)[:100]
+    targets = [struct.unpack('<Hl', d)[1] for _, d in frames]
     steps = np.diff(targets)
     assert np.percentile(steps, 5) >= 190 and np.percentile(steps, 95) <= 210, steps
 
