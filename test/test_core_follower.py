@@ -302,3 +302,21 @@ def test_any_path_any_manipulator_stays_within_limits(model, curve, interpolatio
             assert a.iterations == 1 and a.converged
         if limited.done or plain.done:
             break
+
+
+@pytest.mark.parametrize('interpolation', ['triangle', 'proportional'])
+def test_vertices_examined_per_step_stay_flat_from_200_to_20000_points(interpolation):
+    # The searches predict each crossing from arc length: 100 times the points costs a few
+    # more vertices per step at most (measured 1.3x), where walking from the previous
+    # position costs about twice as many.
+    ideal = scenarios.s_bend()
+    visits = []
+    for count in (200, 20000):
+        target = ideal.resample(ideal.length / (count - 1))
+        follower = PathFollower(paper_model(), target, interpolation=interpolation)
+        steps = 0
+        while not follower.done:
+            follower.step(STEP)
+            steps += 1
+        visits.append(follower.visits / steps)
+    assert visits[1] < 1.5 * visits[0]

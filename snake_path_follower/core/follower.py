@@ -24,10 +24,12 @@ What the paper leaves open, and how it is handled here:
       base outward with every link turned towards the path but clamped onto its joint's cone
       (so it is within the limits by construction) and the arrangement says
       `converged=False`; its deviations say how far off the path it had to go.
-    * Work per step is local: every search starts at the joint's previous position (found by
-      arc length, O(log N)) and walks a few points; it grows with the number of sections,
-      not with the number of target points. The deviations against the reference path are
-      measured when first read (same values, but a step costs only the arrangement).
+    * Work per step is local: every search starts where the joint was (its previous arc
+      length, moved on by the base's advance) and predicts the crossing by a secant step on
+      arc length, so it examines a few vertices whatever the sampling density; it grows
+      with the number of sections, not with the number of target points. The deviations
+      against the reference path are measured when first read (same values, but a step
+      costs only the arrangement).
     * The tip stops at the end of the path or when the base reaches its feed stroke
       (whichever comes first); at the end, the last increment is shortened so that the tip
       lands on the path's end. Retracting (negative increments) retraces the path and stops
@@ -59,6 +61,10 @@ ARC_RATIO = 1.5
 # The tip lands on the path's end to this arc length (m).
 END_TOLERANCE = 1e-10
 _END_SEARCH_STEPS = 60
+# Segments the search examines to predict a crossing (secant steps) before it walks.
+_PREDICTIONS = 3
+# Vertices either side of a predicted vertex that a local bisection covers.
+_NEAR_VERTICES = 4
 
 
 @dataclass(frozen=True)
@@ -131,6 +137,26 @@ def _deferred_arrangement(measure, hints, **values):
     return arrangement
 
 
+def _vertex_beyond(arc, s, k):
+    """
+    Return the first vertex whose arc length (in the sorted list `arc`) exceeds `s`.
+
+    `k` is a segment near the answer (e.g. where the point was before it moved): from its
+    length the vertex is predicted (exact on an equal-chord path) and confirmed by a
+    bisection over a few vertices around the prediction, so the cost does not grow with the
+    number of points; a full bisection (O(log N), C-level, but one cache miss per level on a
+    long path) is left for a missed prediction, as on a path of very unequal segments.
+    """
+    last = len(arc) - 1
+    if 0 <= k < last:
+        near = k + 1 + int((s - arc[k]) / (arc[k + 1] - arc[k]))
+        lo = near - _NEAR_VERTICES if near > _NEAR_VERTICES else 0
+        hi = near + _NEAR_VERTICES if near + _NEAR_VERTICES < last else last
+        if lo < hi and arc[lo] <= s < arc[hi]:
+            return bisect_right(arc, s, lo, hi)
+    return bisect_right(arc, s)
+
+
 class _Failed(Exception):
     """No path point at a link's length: the path is too tight (or ends) there."""
 
@@ -144,10 +170,10 @@ class _Walker:
     is base vertex k - m + q.
     """
 
-    def __init__(self, xs, ys, zs, arc, proportional, max_stride):
-        self.xs, self.ys, self.zs, self.arc = xs, ys, zs, arc
+    def __init__(self, vertices, arc, proportional, max_stride):
+        self.vertices, self.arc = vertices, arc
         self.max_stride = max_stride
-        self.last = len(xs) - 1
+        self.last = len(vertices) - 1
         self.proportional = proportional
         self.visits = 0
         self.use_base()
@@ -173,19 +199,122 @@ class _Walker:
         Return (point, k): the first path point beyond `a` at distance `length`.
 
         `own_k` is the segment (start vertex, view index) on or next to which `a` lies: the
-        polyline searched is `a`, vertex own_k + 1, own_k + 2, ... `hint_k` is where the
-        crossing was last time: the walk starts there (stepping back while the vertex is
-        outside the sphere) instead of at `a`, so it visits only a few vertices. The point is
-        on segment (k, k + 1), or on the segment from `a` to vertex k + 1 when k == own_k.
-        Raises _Failed if no vertex within ARC_RATIO * length of arc is far enough.
+        polyline searched is `a`, vertex own_k + 1, own_k + 2, ... `hint_k` is the vertex
+        expected just beyond the crossing (where it was last time, moved by what changed
+        since). The point is on segment (k, k + 1), or on the segment from `a` to vertex
+        k + 1 when k == own_k. Raises _Failed if no vertex within ARC_RATIO * length of arc
+        is far enough.
+
+        The crossing is predicted rather than walked to: from the segment at the hint, a
+        secant step on the distance from `a` against arc length gives the crossing's arc
+        length, and its vertex is looked up by bisection; on a smooth path one or two steps
+        land on the crossing's segment whatever the sampling density, so the work per search
+        does not grow with the number of points. Where the prediction cannot bracket the
+        crossing (the distance not rising along the path, a joint point of G_a in the way,
+        the ends of the path), the search walks from the hint instead (`_walk`).
         """
-        xs, ys, zs, prefix, m, offset = (self.xs, self.ys, self.zs, self.prefix, self.m,
-                                         self.offset)
+        vertices, arc, prefix, m, offset = (self.vertices, self.arc, self.prefix, self.m,
+                                            self.offset)
         last = self.last + offset
         ax, ay, az = a
         r2 = length * length
         first = own_k + 1
-        k = hint_k - 1 if hint_k - 1 > first else first
+        # A link spans at most ARC_RATIO times its length of path: a crossing farther along
+        # means the path coils inside the sphere (too tight to follow, the link would cut
+        # across it); the search gives up there instead of walking on.
+        arc_stop = arc[(first if first > m else m) - offset] + ARC_RATIO * length
+        k = hint_k if hint_k > first else first
+        if k > last:
+            k = last
+        visits = 0
+        found = False
+        # The last move, in vertices: +-1 shares a vertex with the segment examined before
+        # (q and p, set in the first round, which moves 0).
+        moved = 0
+        qx = qy = qz = qd2 = 0.0
+        for _ in range(_PREDICTIONS):
+            # Segment (p, q): q is vertex k, p vertex k - 1 or `a` itself when k == first.
+            j = k - offset
+            if moved == 1:
+                px, py, pz, pd2 = qx, qy, qz, qd2
+            elif moved == -1:
+                qx, qy, qz, qd2 = px, py, pz, pd2
+            if moved != -1:
+                if k < m:
+                    qx, qy, qz = prefix[k]
+                else:
+                    qx, qy, qz = vertices[j]
+                dx, dy, dz = qx - ax, qy - ay, qz - az
+                qd2 = dx * dx + dy * dy + dz * dz
+                visits += 1
+            if moved != 1:
+                if k == first:
+                    px, py, pz, pd2 = ax, ay, az, 0.0
+                else:
+                    if k - 1 < m:
+                        px, py, pz = prefix[k - 1]
+                    else:
+                        px, py, pz = vertices[j - 1]
+                    dx, dy, dz = px - ax, py - ay, pz - az
+                    pd2 = dx * dx + dy * dy + dz * dz
+                    visits += 1
+            if pd2 < r2 <= qd2:
+                found = True
+                break
+            if k >= m and k > first:
+                # q on the base path, whose arc lengths are known: a secant step from q.
+                p_dist = math.sqrt(pd2)
+                q_dist = math.sqrt(qd2)
+                rise = q_dist - p_dist
+                if rise <= 0.0:
+                    break
+                if k > m:
+                    run = arc[j] - arc[j - 1]
+                else:
+                    # p is G_a's last joint point (the old tip, on the base path before q).
+                    run = math.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
+                s = arc[j] + (length - q_dist) * run / rise
+                # The first vertex beyond arc length s, on the base path beyond G_a's joints.
+                guess = _vertex_beyond(arc, s, j)
+                if guess < m - offset:
+                    guess = m - offset
+                elif guess > self.last:
+                    guess = self.last
+                guess += offset
+            else:
+                # From `a` or a joint point of G_a: one vertex on (the points are far apart).
+                guess = k + 1 if qd2 < r2 else k - 1
+            if guess < first:
+                guess = first
+            elif guess > last:
+                guess = last
+            if guess == k:
+                break
+            moved = guess - k
+            k = guess
+        self.visits += visits
+        if not found:
+            px, py, pz, pd2, qx, qy, qz, qd2, k = self._walk(ax, ay, az, r2, first, hint_k,
+                                                             arc_stop)
+        elif k >= m and arc[k - offset] > arc_stop:
+            raise _Failed()
+        if self.proportional and pd2 > 1e-18 * r2:
+            point = _proportional(ax, ay, az, px, py, pz, pd2, qx, qy, qz, qd2, length)
+        else:
+            point = _triangle(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2)
+        return point, k - 1
+
+    def _walk(self, ax, ay, az, r2, first, hint_k, arc_stop):
+        """
+        Return (p, pd2, q, qd2, k) by walking from the hint: q is the first vertex outside.
+
+        The walk starts before the hint (stepping back while the vertex is outside the
+        sphere), then walks forward to the first vertex outside, galloping on the base path.
+        """
+        vertices, arc, prefix, m, offset = (self.vertices, self.arc, self.prefix, self.m,
+                                            self.offset)
+        last = self.last + offset
+        k = hint_k - 2 if hint_k - 2 > first else first
         if k > last:
             k = last if last > first else first
         visits = 0
@@ -197,7 +326,7 @@ class _Walker:
                 vx, vy, vz = prefix[k]
             else:
                 j = k - offset
-                vx, vy, vz = xs[j], ys[j], zs[j]
+                vx, vy, vz = vertices[j]
             dx, dy, dz = vx - ax, vy - ay, vz - az
             visits += 1
             if dx * dx + dy * dy + dz * dz < r2:
@@ -205,15 +334,7 @@ class _Walker:
             if k - back >= m and back < self.max_stride:
                 back += back
             k = k - back if k - back > first and k - back >= m else k - 1
-        # Walk forward to the first vertex outside the sphere.
-        # A link spans at most ARC_RATIO times its length of path: a crossing farther along
-        # means the path coils inside the sphere (too tight to follow, the link would cut
-        # across it); the search gives up there instead of walking on.
-        arc = self.arc
-        if own_k >= m:
-            arc_stop = arc[own_k - offset + 1] + ARC_RATIO * length
-        else:
-            arc_stop = arc[m - offset] + ARC_RATIO * length
+        # Walk forward to the first vertex outside, up to the arc length `arc_stop`.
         stop = bisect_right(arc, arc_stop) - 1 + offset
         if stop > last:
             stop = last
@@ -224,7 +345,7 @@ class _Walker:
                 px, py, pz = prefix[k - 1]
             else:
                 j = k - 1 - offset
-                px, py, pz = xs[j], ys[j], zs[j]
+                px, py, pz = vertices[j]
             dx, dy, dz = px - ax, py - ay, pz - az
             pd2 = dx * dx + dy * dy + dz * dz
             if pd2 >= r2:
@@ -244,7 +365,7 @@ class _Walker:
                 qx, qy, qz = prefix[k]
             else:
                 j = k - offset
-                qx, qy, qz = xs[j], ys[j], zs[j]
+                qx, qy, qz = vertices[j]
             dx, dy, dz = qx - ax, qy - ay, qz - az
             qd2 = dx * dx + dy * dy + dz * dz
             visits += 1
@@ -264,7 +385,7 @@ class _Walker:
             while hi - lo > 1:
                 mid = (lo + hi) >> 1
                 j = mid - offset
-                vx, vy, vz = xs[j], ys[j], zs[j]
+                vx, vy, vz = vertices[j]
                 dx, dy, dz = vx - ax, vy - ay, vz - az
                 d2 = dx * dx + dy * dy + dz * dz
                 visits += 1
@@ -274,11 +395,7 @@ class _Walker:
                     lo, px, py, pz, pd2 = mid, vx, vy, vz, d2
             k = hi
         self.visits += visits
-        if self.proportional and pd2 > 1e-18 * r2:
-            point = _proportional(ax, ay, az, px, py, pz, pd2, qx, qy, qz, qd2, length)
-        else:
-            point = _triangle(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2)
-        return point, k - 1
+        return px, py, pz, pd2, qx, qy, qz, qd2, k
 
 
 def _triangle(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2):
@@ -384,9 +501,11 @@ def _clamp_direction(px, py, pz, ux, uy, uz, cos_limit, cos_phi, sin_phi):
 class _Solution:
     """One computed arrangement, in plain Python (accepted or a trial)."""
 
-    __slots__ = ('d', 'points', 'iterations', 'converged', 'tip_arc', 'arcs', 'own')
+    __slots__ = ('d', 'points', 'iterations', 'converged', 'tip_arc', 'arcs', 'own',
+                 'arc_segments')
 
-    def __init__(self, d, points, iterations, converged, tip_arc, arcs, own):
+    def __init__(self, d, points, iterations, converged, tip_arc, arcs, own,
+                 arc_segments=None):
         self.d = d
         self.points = points
         self.iterations = iterations
@@ -394,6 +513,8 @@ class _Solution:
         self.tip_arc = tip_arc  # along the working path
         self.arcs = arcs  # pass-1 arc of every joint point: next step's search hints
         self.own = own
+        # The base segment each of `arcs` was measured on (None: unknown).
+        self.arc_segments = arc_segments
 
 
 class PathFollower:
@@ -465,7 +586,9 @@ class PathFollower:
         ahead = int(math.ceil(total / spacing)) + 4
         extension = path.points[-1] + spacing * np.arange(1, ahead + 1)[:, None] * direction
         work = np.vstack([axis, path.points, extension])
-        self._xs, self._ys, self._zs = (work[:, i].tolist() for i in range(3))
+        # The vertices as (x, y, z) tuples: one lookup per vertex, and its coordinates side by
+        # side in memory (on a long path, per-coordinate lists cost a cache miss each).
+        self._vertices = [tuple(row) for row in work.tolist()]
         steps = np.linalg.norm(np.diff(work, axis=0), axis=1)
         arc = np.concatenate([[0.0], np.cumsum(steps)])
         self._arc = arc.tolist()
@@ -476,7 +599,7 @@ class PathFollower:
         self._axis_spacing = spacing
         # Strides of at most 1/8 link: far below any feature the links could follow.
         stride = int(min(self._lengths) / (8.0 * float(np.median(steps))))
-        self._walker = _Walker(self._xs, self._ys, self._zs, self._arc,
+        self._walker = _Walker(self._vertices, self._arc,
                                self.interpolation == 'proportional', min(max(stride, 1), 256))
         self.path = path
         self.reference = reference if reference is not None else path
@@ -618,18 +741,23 @@ class PathFollower:
         a1, k1 = self._base_point(d)
         shift = d - previous.d
         arc_list = self._arc
-        hints = [bisect_right(arc_list, s + shift) - 1 for s in previous.arcs]
+        # Each joint is expected where it was, moved on by the base's advance.
+        segments = previous.arc_segments or [-1] * (n + 1)
+        hints = [_vertex_beyond(arc_list, s + shift, k) for s, k in zip(previous.arcs, segments)]
         points = [a1] + [None] * n
         own = [k1] + [0] * n
         arcs = [0.0] * (n + 1)
         arcs[0] = arc_list[0] + (a1[0] - self._axis_start)
+        arc_segments = [k1] + [-1] * n
         visits_before = walker.visits
         try:
             if not self.use_joint_limits:
                 tip_k = self._plain_pass(points, own, arcs, hints)
+                arc_segments = own
                 iterations, converged = 1, True
             else:
-                iterations, converged, tip_k = self._iterate(points, own, arcs, hints)
+                iterations, converged, tip_k = self._iterate(points, own, arcs, hints,
+                                                             arc_segments)
         except _Failed:
             walker.use_base()
             own[0] = k1
@@ -638,30 +766,31 @@ class PathFollower:
         walker.use_base()
         self.visits += walker.visits - visits_before
         tip_arc = self._arc_of(points[n], tip_k)
-        return _Solution(d, points, iterations, converged, tip_arc, arcs, own)
+        return _Solution(d, points, iterations, converged, tip_arc, arcs, own, arc_segments)
 
     def _arc_on(self, point, k, own_k):
         """Return the arc length of `point`, found on base segment k (cheap, no search)."""
-        xs, ys, zs = self._xs, self._ys, self._zs
+        px, py, pz = point
         if k > own_k:
             # On the path segment (k, k + 1): measured from vertex k.
-            return self._arc[k] + math.sqrt((point[0] - xs[k]) ** 2 + (point[1] - ys[k]) ** 2
-                                            + (point[2] - zs[k]) ** 2)
+            vx, vy, vz = self._vertices[k]
+            return self._arc[k] + math.sqrt((px - vx) ** 2 + (py - vy) ** 2 + (pz - vz) ** 2)
         # On the piece from the previous joint to vertex k + 1: measured back from k + 1.
         j = k + 1
-        return self._arc[j] - math.sqrt((point[0] - xs[j]) ** 2 + (point[1] - ys[j]) ** 2
-                                        + (point[2] - zs[j]) ** 2)
+        vx, vy, vz = self._vertices[j]
+        return self._arc[j] - math.sqrt((px - vx) ** 2 + (py - vy) ** 2 + (pz - vz) ** 2)
 
     def _arc_of(self, point, k):
         """Return the arc length (working path) of the path point nearest `point`, near k."""
-        xs, ys, zs, arc = self._xs, self._ys, self._zs, self._arc
-        last = len(xs) - 2
+        vertices, arc = self._vertices, self._arc
+        last = len(vertices) - 2
         best, best_arc = math.inf, arc[min(max(k, 0), last)]
         lo, hi = max(k - 1, 0), min(k + 2, last)
         px, py, pz = point
+        sx, sy, sz = vertices[lo]
         for j in range(lo, hi + 1):
-            sx, sy, sz = xs[j], ys[j], zs[j]
-            ex, ey, ez = xs[j + 1] - sx, ys[j + 1] - sy, zs[j + 1] - sz
+            tx, ty, tz = vertices[j + 1]
+            ex, ey, ez = tx - sx, ty - sy, tz - sz
             g2 = ex * ex + ey * ey + ez * ez
             t = ((px - sx) * ex + (py - sy) * ey + (pz - sz) * ez) / g2
             t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
@@ -669,6 +798,7 @@ class PathFollower:
             dist = dx * dx + dy * dy + dz * dz
             if dist < best:
                 best, best_arc = dist, arc[j] + t * math.sqrt(g2)
+            sx, sy, sz = tx, ty, tz
         return best_arc
 
     def _plain_pass(self, points, own, arcs, hints):
@@ -683,9 +813,12 @@ class PathFollower:
             own[i + 1] = k
         return own[-1]
 
-    def _iterate(self, points, own, arcs, hints):
+    def _iterate(self, points, own, arcs, hints, arc_segments):
         """
         Run the passes of sections 3.4-3.5 in place; return (passes, converged, tip's k).
+
+        `arcs` and `arc_segments` receive pass 1's arc length of every joint point and the
+        base segment it is on (the next step's search hints).
 
         Pass 1 runs on the base path. Each further pass runs on G_a (the current joint points,
         then the base path beyond the tip) and starts at the first joint over its limit:
@@ -731,6 +864,8 @@ class PathFollower:
                     own[i + 1] = k2
                     if first_pass:
                         arcs[i + 1] = arc_on(far, k2, own[i - 1])
+            if first_pass:
+                arc_segments[:] = own
             # Where the tip is on the base path: G_a continues beyond it.
             tip_k = walker.to_base(own[n])
             if tip_k is not None:
