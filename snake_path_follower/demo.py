@@ -63,7 +63,7 @@ class DemoRecorder:
         self.compute_ms = []
         self.planner_state = 'starting'
         self.planner_values = {}
-        self.bridge_levels = {}
+        self.bridge_values = {}
         self._lock = threading.Lock()
         node.create_subscription(JointState, 'joint_commands', self._on_command, 100)
         node.create_subscription(JointState, 'feed_command', self._on_feed, 100)
@@ -90,8 +90,8 @@ class DemoRecorder:
             for status in msg.status:
                 if status.name.startswith('planner'):
                     self._on_planner_status(status)
-                elif status.name.startswith('hardware_bridge'):
-                    self.bridge_levels[status.name] = (status.level, status.message)
+                elif status.name == 'hardware_bridge: bridge':
+                    self.bridge_values = {item.key: item.value for item in status.values}
 
     def _on_planner_status(self, status):
         values = {item.key: item.value for item in status.values}
@@ -103,6 +103,16 @@ class DemoRecorder:
                 self.compute_ms.append(float(compute))
             except ValueError:
                 pass
+
+    def ready(self, node):
+        """Tell whether both nodes are up: planner idle and heard, bridge enabled and measuring."""
+        with self._lock:
+            planner_idle = self.planner_state == 'idle'
+            bridge_moving = self.bridge_values.get('motion_allowed') == 'true'
+            measuring = bool(self.measured.times)
+        return (planner_idle and bridge_moving and measuring
+                and node.count_publishers('joint_commands') > 0
+                and node.count_publishers('feed_command') > 0)
 
     def snapshot(self):
         with self._lock:
@@ -133,6 +143,26 @@ def planner_geometry():
     return [float(length) for length in lengths], float(parameters['joint_limit'])
 
 
+def sped_up_robot(speedup):
+    """
+    Bridge parameters for a simulated robot that runs `speedup` times faster than real time.
+
+    Speeding the planner up alone would ask the simulated drives for more than their speed
+    limits allow, and the demo would show the clamping instead of the path following. The
+    simulated robot's time runs faster too: speed limits up, drive lag down, by the same factor.
+    """
+    if speedup == 1.0:
+        return {}
+    with open(installed_config('mock.yaml')) as stream:
+        parameters = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
+    return {
+        'max_cable_speed': parameters['max_cable_speed'] * speedup,
+        'max_feed_speed': parameters['max_feed_speed'] * speedup,
+        'mock_lag': parameters['mock_lag'] / speedup,
+        'step_period': parameters['step_period'] / speedup,
+    }
+
+
 def run(args):
     try:
         points, label, publisher_parameters = resolve_path(args)
@@ -155,16 +185,24 @@ def run(args):
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     processes = []
-    reached_done = False
+    reached_done = came_up = False
+    motion_start = start
     try:
-        processes.append(NodeProcess('hardware_bridge', [installed_config('mock.yaml')]))
+        processes.append(NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
+                                     sped_up_robot(args.speedup)))
         processes.append(NodeProcess('planner', [installed_config('planner.yaml')],
                                      {'step_period': step_period}))
-        processes.append(NodeProcess('path_publisher', [installed_config('path_publisher.yaml')],
-                                     publisher_parameters))
-        print(f'demo: following {label} ({path_length:.3f} m), one step every '
-              f'{step_period * 1e3:.0f} ms, bridge in mock-CAN mode')
-        reached_done = wait_until_finished(recorder, processes, timeout, args.quiet)
+        # The path goes out only once both nodes are up and this recorder hears them, so
+        # that the first step is recorded and the bridge executes it.
+        came_up = wait_until_ready(recorder, node, processes, timeout=60.0)
+        if came_up:
+            motion_start = time.time()
+            processes.append(NodeProcess(
+                'path_publisher', [installed_config('path_publisher.yaml')],
+                publisher_parameters))
+            print(f'demo: following {label} ({path_length:.3f} m), one step every '
+                  f'{step_period * 1e3:.0f} ms, bridge in mock-CAN mode')
+            reached_done = wait_until_finished(recorder, processes, timeout, args.quiet)
     except KeyboardInterrupt:
         print('\ndemo: interrupted')
     finally:
@@ -172,14 +210,31 @@ def run(args):
         executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
-    wall_time = time.time() - start
+    wall_time = time.time() - motion_start
     for process in processes:
         if codes.get(process.name) not in (0, None) or not reached_done:
             tail = '\n    '.join(process.output().strip().splitlines()[-8:])
             print(f'--- {process.name} (exit {codes.get(process.name)}):\n    {tail}')
         process.close()
+    if not came_up:
+        return 1
     return report(args, recorder, points, link_lengths, joint_limit, reached_done, wall_time,
                   label, step_period)
+
+
+def wait_until_ready(recorder, node, processes, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if recorder.ready(node):
+            return True
+        if not all(process.alive() for process in processes):
+            break
+        time.sleep(0.05)
+    print('demo: the planner and the bridge did not come up:', file=sys.stderr)
+    for process in processes:
+        tail = '\n    '.join(process.output().strip().splitlines()[-8:])
+        print(f'--- {process.name}:\n    {tail}', file=sys.stderr)
+    return False
 
 
 def wait_until_finished(recorder, processes, timeout, quiet):
@@ -226,6 +281,14 @@ def report(args, recorder, points, link_lengths, joint_limit, reached_done, wall
         recorder.commands, recorder.feed, recorder.measured, recorder.compute_ms, points,
         link_lengths, joint_limit, reached_done, wall_time)
     summary.update({'path': label, 'step_period_s': step_period, 'speedup': args.speedup})
+    # The planner's own totals cover every step; the sampled values only some of them.
+    for key, name in (('planner_compute_ms_mean', 'mean_compute_time_ms'),
+                      ('planner_compute_ms_max', 'max_compute_time_ms'),
+                      ('first_command_latency_ms', 'first_command_latency_ms')):
+        try:
+            summary[key] = round(float(recorder.planner_values[name]), 4)
+        except (KeyError, ValueError):
+            pass
     c_time, c_pos, _ = recorder.commands.arrays()
     f_time, f_pos, _ = recorder.feed.arrays()
     steps = min(len(c_time), len(f_time))
@@ -269,6 +332,8 @@ def print_summary(summary):
         ('body deviation (commanded)', f"{summary['body_deviation_mm']:.2f} mm"),
         ('planner compute per step', _optional(summary['planner_compute_ms_mean'], 'ms mean') +
          ', ' + _optional(summary['planner_compute_ms_max'], 'ms max')),
+        ('path to first command', _optional(summary.get('first_command_latency_ms'),
+                                            'ms (inside the planner)')),
         ('encoder period', _optional(summary.get('encoder_period_ms_mean'), 'ms mean') + ', ' +
          _optional(summary.get('encoder_period_jitter_ms_p99'), 'ms p99 jitter')),
         ('max tracking error', _optional(summary.get('tracking_error_deg_max'), 'deg')),

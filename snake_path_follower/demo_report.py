@@ -168,8 +168,16 @@ def plot_envelope(filename, ideal_points, bodies, measured_bodies=(), title=''):
     figure = pyplot.figure(figsize=(9, 7), dpi=110)
     axes = figure.add_subplot(111) if planar else figure.add_subplot(111, projection='3d')
 
+    # Frame the path and a short stretch of the feed axis behind the entry point; the rest of
+    # the body lies straight on the axis and would only shrink the interesting part.
+    low = np.minimum(ideal_mm.min(axis=0), [-250.0, 0.0, 0.0]) - 40.0
+    high = ideal_mm.max(axis=0) + 40.0
+
     def draw(points, **style):
-        points = np.asarray(points) * 1e3
+        points = np.array(points, dtype=float) * 1e3
+        # Behind the entry point the body lies on the feed axis: cut it at the frame's edge
+        # (3D axes do not clip what lies outside them).
+        points[:, 0] = np.maximum(points[:, 0], low[0])
         if planar:
             return axes.plot(points[:, 0], points[:, 1], **style)
         return axes.plot(points[:, 0], points[:, 1], points[:, 2], **style)
@@ -187,13 +195,20 @@ def plot_envelope(filename, ideal_points, bodies, measured_bodies=(), title=''):
     draw(np.asarray(ideal_points), color='black', linewidth=1.8, label='desired path')
     axes.set_xlabel('x (mm)')
     axes.set_ylabel('y (mm)')
+    axes.set_xlim(low[0], high[0])
+    axes.set_ylim(low[1], high[1])
     if planar:
         axes.set_aspect('equal')
         axes.grid(True, alpha=0.3)
     else:
+        axes.set_zlim(low[2], high[2])
+        axes.set_box_aspect(high - low)  # equal scale on the three axes
         axes.set_zlabel('z (mm)')
     axes.set_title(title or 'Body envelope over the path')
-    axes.legend(loc='best')
+    legend = axes.legend(loc='best')
+    # matplotlib >= 3.7 names it legend_handles; Ubuntu 24.04's 3.6 legendHandles.
+    for handle in getattr(legend, 'legend_handles', None) or legend.legendHandles:
+        handle.set_alpha(1.0)
     figure.tight_layout()
     figure.savefig(filename)
     pyplot.close(figure)

@@ -29,7 +29,7 @@ def png_size(filename):
 
 
 def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
-    result = run_demo('--scenario', 's_bend', '--speedup', '8', '--output', str(tmp_path))
+    result = run_demo('--scenario', 's_bend', '--speedup', '4', '--output', str(tmp_path))
     assert result.returncode == 0, result.stdout + result.stderr
     summary = json.loads((tmp_path / 'summary.json').read_text())
     assert summary['reached_done'] and summary['ok']
