@@ -129,11 +129,11 @@ class _MeasuredOnRead(Arrangement):
 
 
 def _deferred_arrangement(measure, hints, **values):
-    arrangement = _MeasuredOnRead(tip_deviation=0.0, body_deviation=0.0, **values)
-    for name in _DEFERRED:
-        object.__delattr__(arrangement, name)
-    arrangement.__dict__['_measure'] = measure
-    arrangement.__dict__['_hints'] = hints
+    # Filled in directly rather than through the frozen dataclass's __init__ (which sets
+    # every field by object.__setattr__, then the deferred ones would be deleted again):
+    # the same instance dictionary, at a tenth of the cost of a step's output.
+    arrangement = object.__new__(_MeasuredOnRead)
+    arrangement.__dict__.update(values, _measure=measure, _hints=hints)
     return arrangement
 
 
@@ -852,8 +852,8 @@ class PathFollower:
                         points[1] = clamp_first(a, b, lengths[0], cos_phi[0], sin_phi[0])
                     continue
                 z = points[i - 1]
-                dot = ((a[0] - z[0]) * (b[0] - a[0]) + (a[1] - z[1]) * (b[1] - a[1])
-                       + (a[2] - z[2]) * (b[2] - a[2]))
+                (zx, zy, zz), (ax, ay, az), (bx, by, bz) = z, a, b
+                dot = (ax - zx) * (bx - ax) + (ay - zy) * (by - ay) + (az - zz) * (bz - az)
                 if dot < lengths[i - 1] * lengths[i] * cos_check[i]:
                     apex, far, k2 = reposition_pair(
                         walker, z, own[i - 1], a, own[i + 1] + 1, lengths[i - 1], lengths[i],
@@ -872,27 +872,33 @@ class PathFollower:
                 q = tip_k + 1
             else:
                 tip_k = q - 1
-            violated = self._first_violation(points)
+            violated = self._first_violation(points, start - 1 if start > 0 else 0)
             if violated < 0:
                 return passes, True, tip_k
             if passes >= self.max_iterations:
                 self._clamp_in_place(points)
                 return passes, False, tip_k
             walker.use_prefix(list(points), q)
-            for j in range(n + 1):
-                own[j] = j
+            own[:] = range(n + 1)
             start = violated
 
-    def _first_violation(self, points):
-        """Return the first joint over its limit (-1: none)."""
+    def _first_violation(self, points, first):
+        """
+        Return the first joint over its limit (-1: none), checking from joint `first` on.
+
+        After a pass that started at joint `start`, joints before start - 1 have not moved
+        (nor have their neighbours) and were within their limits: checking from start - 1
+        on finds the same joint.
+        """
         lengths, cos_check = self._lengths, self._cos_check
-        a, b = points[0], points[1]
-        if b[0] - a[0] < lengths[0] * cos_check[0]:
-            return 0
-        for i in range(1, len(lengths)):
-            z, a, b = a, b, points[i + 1]
-            dot = ((a[0] - z[0]) * (b[0] - a[0]) + (a[1] - z[1]) * (b[1] - a[1])
-                   + (a[2] - z[2]) * (b[2] - a[2]))
+        if first == 0:
+            a, b = points[0], points[1]
+            if b[0] - a[0] < lengths[0] * cos_check[0]:
+                return 0
+            first = 1
+        for i in range(first, len(lengths)):
+            (zx, zy, zz), (ax, ay, az), (bx, by, bz) = points[i - 1], points[i], points[i + 1]
+            dot = (ax - zx) * (bx - ax) + (ay - zy) * (by - ay) + (az - zz) * (bz - az)
             if dot < lengths[i - 1] * lengths[i] * cos_check[i]:
                 return i
         return -1
@@ -948,8 +954,9 @@ class PathFollower:
     def _arrangement(self, solution):
         points = solution.points
         pitch, yaw, bending = chain_angles(points)
-        hints = [s - self._origin_arc + self._reference_offset for s in solution.arcs]
-        hints[-1] = solution.tip_arc - self._origin_arc + self._reference_offset
+        # The measuring hints (arc lengths along the reference) are worked out when measured;
+        # the offsets between the two paths are taken now (replace_path changes them).
+        hints = (solution.arcs, solution.tip_arc, self._origin_arc, self._reference_offset)
         return _deferred_arrangement(
             self._measure, hints,
             base_displacement=solution.d,
@@ -962,7 +969,16 @@ class PathFollower:
             tip_arc_length=solution.tip_arc - self._origin_arc)
 
     def _measure(self, points, hints):
-        """Return (tip, body) deviation of joint points from the reference path (m)."""
+        """
+        Return (tip, body) deviation of joint points from the reference path (m).
+
+        `hints` is (arcs, tip_arc, origin, reference_offset): the joint points' arc lengths
+        along the working path (the tip's exact), the origin's, and where the origin is along
+        the measuring reference.
+        """
+        arcs, tip_arc, origin, reference_offset = hints
+        hints = [s - origin + reference_offset for s in arcs]
+        hints[-1] = tip_arc - origin + reference_offset
         points = np.asarray(points)
         hints = np.asarray(hints)
         t = np.arange(SAMPLES_PER_LINK) / SAMPLES_PER_LINK
