@@ -302,10 +302,23 @@ def report(args, recorder, points, link_lengths, joint_limit, reached_done, wall
     demo_report.plot_joints(joints, recorder.commands, recorder.measured,
                             title=f'{label}: joints, commanded (solid) and measured (dashed)')
     summary['plots'] = [envelope, joints]
+    save_recording(os.path.join(args.output, 'recording.npz'), recorder)
     with open(os.path.join(args.output, 'summary.json'), 'w') as stream:
         json.dump(summary, stream, indent=2)
     print_summary(summary)
     return 0 if summary['ok'] else 1
+
+
+def save_recording(filename, recorder):
+    """Keep the raw time series (s, rad, m) for a closer look, e.g. with numpy.load."""
+    arrays = {}
+    for prefix, series in (('command', recorder.commands), ('feed', recorder.feed),
+                           ('measured', recorder.measured)):
+        times, positions, velocities = series.arrays()
+        arrays.update({f'{prefix}_time': times, f'{prefix}_position': positions,
+                       f'{prefix}_velocity': velocities,
+                       f'{prefix}_names': np.array(series.names)})
+    np.savez_compressed(filename, **arrays)
 
 
 def measured_body_samples(recorder, link_lengths, count=12):
@@ -336,7 +349,10 @@ def print_summary(summary):
                                             'ms (inside the planner)')),
         ('encoder period', _optional(summary.get('encoder_period_ms_mean'), 'ms mean') + ', ' +
          _optional(summary.get('encoder_period_jitter_ms_p99'), 'ms p99 jitter')),
-        ('max tracking error', _optional(summary.get('tracking_error_deg_max'), 'deg')),
+        ('tracking (measured vs commanded)',
+         _optional(summary.get('tracking_error_deg_rms'), 'deg RMS') + ', ' +
+         _optional(summary.get('tracking_error_deg_max'), 'deg max') + ', lag ' +
+         _optional(summary.get('tracking_lag_ms'), 'ms')),
         ('plots', ', '.join(summary['plots'])),
         ('result', 'OK' if summary['ok'] else 'FAILED'),
     ]

@@ -100,8 +100,13 @@ def summarise(commands, feed_commands, measured, compute_ms, ideal_points, link_
             'encoder_period_ms_mean': _rounded(np.mean(periods) if len(periods) else None),
             'encoder_period_jitter_ms_p99': _rounded(
                 np.percentile(np.abs(periods - 50.0), 99) if len(periods) else None),
-            'tracking_error_deg_max': _rounded(np.degrees(tracking_error(
-                c_time, c_pos, commands.names, m_time[moving], m_pos[moving], measured.names))),
+        })
+        lag, rms, worst = tracking_error(c_time, c_pos, commands.names, m_time[moving],
+                                         m_pos[moving], measured.names)
+        summary.update({
+            'tracking_lag_ms': _rounded(lag * 1e3, 1),
+            'tracking_error_deg_rms': _rounded(np.degrees(rms), 4),
+            'tracking_error_deg_max': _rounded(np.degrees(worst)),
         })
     limit_margin = np.radians(1e-6)
     summary['within_limits'] = bool(
@@ -125,29 +130,32 @@ def max_bending(pitch, yaw):
     return float(np.max(bending)) if bending.size else 0.0
 
 
-def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names, step_period=None):
+def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names):
     """
-    Largest |measured - commanded| (rad) once the motion has started, commands interpolated.
+    Return how the measured joints follow the commands: (lag s, RMS rad, max rad).
 
-    A command is the arrangement to reach one step period after it is sent, so the commanded
-    trajectory is shifted by one step period before it is compared with the measurement.
+    A command is the arrangement to reach one step period after it is sent, and the drives
+    and encoders add their own lag, so the measurement is compared with the commanded
+    trajectory delayed by the lag that fits it best (searched in 5 ms steps up to three
+    command periods); the lag itself is part of the answer.
     """
-    if len(c_time) < 2 or len(m_time) == 0:
-        return float('nan')
-    shift = step_period if step_period is not None else float(np.median(np.diff(c_time)))
-    target_time = c_time + shift
-    inside = (m_time >= target_time[0]) & (m_time <= target_time[-1])
-    if not np.any(inside):
-        return float('nan')
-    errors = []
-    for column, name in enumerate(c_names):
-        if name not in m_names:
+    columns = [(c_names.index(name), m_names.index(name)) for name in c_names
+               if name in m_names]
+    if len(c_time) < 2 or len(m_time) == 0 or not columns:
+        return float('nan'), float('nan'), float('nan')
+    period = float(np.median(np.diff(c_time)))
+    best = (float('nan'), float('inf'), float('nan'))
+    for lag in np.arange(0.0, 3.0 * period + 1e-9, 0.005):
+        inside = (m_time - lag >= c_time[0]) & (m_time - lag <= c_time[-1])
+        if np.count_nonzero(inside) < 3:
             continue
-        commanded = np.interp(m_time[inside], target_time, c_pos[:, column])
-        error = np.abs(m_pos[inside, m_names.index(name)] - commanded)
-        if np.any(np.isfinite(error)):
-            errors.append(np.nanmax(error))
-    return float(max(errors)) if errors else float('nan')
+        errors = np.array([
+            m_pos[inside, m] - np.interp(m_time[inside] - lag, c_time, c_pos[:, c])
+            for c, m in columns])
+        rms = float(np.sqrt(np.nanmean(errors ** 2)))
+        if rms < best[1]:
+            best = (float(lag), rms, float(np.nanmax(np.abs(errors))))
+    return best
 
 
 def _rounded(value, digits=3):

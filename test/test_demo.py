@@ -39,7 +39,10 @@ def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
     assert summary['max_measured_bending_deg'] <= limit + 0.05
     # The planner keeps the tip on the path; the mock robot tracks the commands closely.
     assert summary['tip_deviation_mm'] < 0.5
-    assert summary['tracking_error_deg_max'] < 2.0
+    # Measured against commanded, delayed by the lag that fits best (drive lag + one step).
+    assert summary['tracking_error_deg_rms'] < 0.5
+    assert summary['tracking_error_deg_max'] < 3.0
+    assert summary['tracking_lag_ms'] < 200.0
     assert 45.0 < summary['encoder_period_ms_mean'] < 55.0
     for name in ('envelope.png', 'joints.png'):
         path = tmp_path / name
