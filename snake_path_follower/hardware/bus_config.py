@@ -69,6 +69,10 @@ DEFAULTS = {
     'encoder_counts_per_rad': (2.0 ** 14 / (2.0 * math.pi), 'encoder counts per radian'),
     'encoder_directions': ([1], 'direction of every encoder channel, pitch/yaw per joint'),
     'encoder_zero_offsets': ([0.0], 'encoder counts at angle 0, pitch/yaw per joint (one=all)'),
+    'closed_loop': (False, 'correct the joint targets from the joint encoders (integral loop)'),
+    'closed_loop_gain': (2.0, 'closed loop: integral gain (1/s; time constant = 1/gain)'),
+    'closed_loop_max_correction': (0.1, 'closed loop: bound of each pitch/yaw correction (rad)'),
+    'closed_loop_delay': (0.03, 'closed loop: setpoint-to-encoder delay (drive lag + 1 SYNC, s)'),
     'mock_lag': (0.02, 'mock: time constant of a drive following its setpoint (s)'),
     'mock_speed_factor': (2.0, 'mock: drive speed limit as a multiple of the command limits'),
     'mock_cable_elasticity': (0.0, 'mock: fraction of every length change lost to stretch'),
@@ -263,6 +267,18 @@ class BusConfig:
         for name in ('cable_travel', 'feed_travel'):
             if len(v[name]) != 2 or not v[name][0] < v[name][1]:
                 raise ConfigError(f'{name} must be [min, max] with min < max')
+        if not isinstance(v['closed_loop'], bool):
+            raise ConfigError(f'closed_loop must be true or false, got {v["closed_loop"]!r}')
+        self._positive('closed_loop_gain', 'closed_loop_max_correction')
+        encoder_period = v['control_period'] * int(v['encoder_sync_divider'])
+        if v['closed_loop_gain'] * encoder_period > 0.5:
+            raise ConfigError('closed_loop_gain * encoder period (control_period * '
+                              'encoder_sync_divider) must be <= 0.5 (integral loop stability)')
+        if v['closed_loop_max_correction'] > 0.5:
+            raise ConfigError('closed_loop_max_correction must be <= 0.5 rad')
+        delay = v['closed_loop_delay']
+        if not (isinstance(delay, (int, float)) and math.isfinite(delay) and 0.0 <= delay <= 1.0):
+            raise ConfigError(f'closed_loop_delay must be in [0, 1] s, got {delay!r}')
         if not 0.0 <= v['mock_cable_elasticity'] < 0.5:
             raise ConfigError('mock_cable_elasticity must be in [0, 0.5)')
 

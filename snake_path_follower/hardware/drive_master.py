@@ -110,6 +110,7 @@ class DriveMaster:
         self._goal = ol.GOAL_DISABLED
         self._fault_reset_armed = False
         self._motion_was_allowed = False
+        self._reset_correction = True  # closed loop: drop the correction at the next start
         self._hold_reason = 'starting'
         self._controlwords = [ol.CW_DISABLE_VOLTAGE] * len(config.drives)
         self._targets = [None] * len(config.drives)
@@ -205,6 +206,7 @@ class DriveMaster:
         with self._lock:
             self._goal = ol.GOAL_ENABLED if on else ol.GOAL_DISABLED
             self._fault_reset_armed = bool(on)
+            self._reset_correction = True
 
     def quick_stop(self):
         """Quick stop every drive; they end in SWITCH ON DISABLED (enable again to move)."""
@@ -384,13 +386,16 @@ class DriveMaster:
                 self._fault_reset_armed = False
         motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy
         if motion and not self._motion_was_allowed:
+            with self._lock:
+                reset, self._reset_correction = self._reset_correction, False
             try:
-                self.generator.reset_from_counts(positions)
+                self.generator.reset_from_counts(positions, reset_correction=reset)
             except ValueError as error:
                 motion = False
                 self._hold_reason = f'measured cable lengths inconsistent: {error}'
         if motion:
-            counts = self.generator.step(self._setpoint_time(now))
+            encoders = self._encoder_angles() if self.generator.loop is not None else None
+            counts = self.generator.step(self._setpoint_time(now), encoders)
             self._hold_reason = ('no command: holding' if self.generator.command_timed_out(now)
                                  else '')
         else:
@@ -431,6 +436,19 @@ class DriveMaster:
                     callback(snapshot)
                 except Exception:  # noqa: B902 - a callback must not stop the control loop
                     self.log.exception('health callback failed')
+
+    def _encoder_angles(self):
+        """Measured joint angles and each channel's receive time (planner order, NaN: none)."""
+        n = len(self.encoders)
+        raw = np.full(2 * n, np.nan)
+        times = np.full(2 * n, np.nan)
+        with self._lock:
+            for j, e in enumerate(self.encoders):
+                if e.pitch is not None and e.pdo_time is not None:
+                    raw[2 * j], raw[2 * j + 1] = e.pitch, e.yaw
+                    times[2 * j:2 * j + 2] = e.pdo_time
+            zero = self._encoder_zero.copy()
+        return (self._encoder_sign * (raw - zero) / self.config.encoder_counts_per_rad, times)
 
     def _setpoint_time(self, now):
         """

@@ -22,6 +22,12 @@ Clamping (every clamp is counted and reported, never silent):
 - the feed is limited to `feed_travel` and `max_feed_speed`.
 Setpoints leave as drive counts in drive order (cable drives of section 1..n, cables 0..2, then
 the feed), clipped to each drive's travel in counts as a last guard.
+
+Closed loop (`closed_loop`, off by default; `joint_loop.JointLoop`): the joint setpoint above is
+the nominal one (what the commands ask for, continuous from command to command); the drives get
+nominal + the encoder correction, limited to the cone, and it is this corrected target whose
+step is clamped to the joint limit, cable travel and cable speed. Off, the target is the nominal
+setpoint (the correction is zero).
 """
 
 import math
@@ -29,6 +35,8 @@ import threading
 import time
 
 import numpy as np
+
+from snake_path_follower.hardware.joint_loop import JointLoop
 
 CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'feed_speed')
 
@@ -201,8 +209,17 @@ class SetpointGenerator:
         self._last_step = None
         self._joints = _CommandStream(config.step_period, config.command_timeout)
         self._feed = _CommandStream(config.step_period, config.command_timeout)
-        self.position = np.zeros(2 * self.n)  # joint setpoint, planner order
+        self.position = np.zeros(2 * self.n)  # nominal joint setpoint, planner order
         self.velocity = np.zeros(2 * self.n)
+        # Correction the drives are sent on top of the nominal setpoint (zero in open loop):
+        # the cable lengths (self._lengths) are those of position + correction.
+        self.correction = np.zeros(2 * self.n)
+        self.loop = None
+        if config.closed_loop:
+            self.loop = JointLoop(self.n, config.closed_loop_gain,
+                                  config.closed_loop_max_correction, config.closed_loop_delay,
+                                  config.control_period * int(config.encoder_sync_divider),
+                                  config.encoder_timeout)
         self.feed = 0.0
         self.feed_velocity = 0.0
         self._lengths = self.model.length_changes(self.position[0::2], self.position[1::2])
@@ -285,14 +302,26 @@ class SetpointGenerator:
         return last if last is not None and abs(now - last) <= self.dt else now
 
     # --- control thread ------------------------------------------------------------------
-    def reset_from_counts(self, counts):
-        """Make the setpoint state the drives' measured state (counts in drive order)."""
+    def reset_from_counts(self, counts, reset_correction=True):
+        """
+        Make the setpoint state the drives' measured state (counts in drive order).
+
+        With the closed loop, `reset_correction` False (motion resumes after a hold) keeps the
+        correction: the nominal setpoint becomes the measured target minus it, so nothing
+        jumps; True (after enable) drops it.
+        """
         counts = np.asarray(counts, dtype=float)
         lengths = (self._pretension - (counts[:-1] - self._zero) / self._sign_cpm)
         pitch, yaw = self.model.joint_angles(
             lengths.reshape(self.n, 3) + self.model.straight_lengths())
         with self._lock:
+            if self.loop is not None:
+                if reset_correction:
+                    self.loop.reset()
+                self.loop.clear_history()
+                self.correction = self.loop.correction.copy()
             self.position[0::2], self.position[1::2] = pitch, yaw
+            self.position -= self.correction
             self.velocity[:] = 0.0
             self.feed = float(self.feed_scaling.to_position(counts[-1]))
             self.feed_velocity = 0.0
@@ -310,14 +339,30 @@ class SetpointGenerator:
         """Return True when no command came, or a commanded stream stopped for the timeout."""
         now = time.monotonic() if now is None else now
         with self._lock:
-            streams = [s for s in (self._joints, self._feed) if s.last_arrival is not None]
-            return not streams or any(s.timed_out(now) for s in streams)
+            return self._timed_out(now)
 
-    def step(self, now=None):
-        """Advance one control period; return the drive counts (float array, drive order)."""
+    def _timed_out(self, now):
+        streams = [s for s in (self._joints, self._feed) if s.last_arrival is not None]
+        return not streams or any(s.timed_out(now) for s in streams)
+
+    def step(self, now=None, encoders=None):
+        """
+        Advance one control period; return the drive counts (float array, drive order).
+
+        encoders: (angles, receive times) of the joint encoders (planner order, NaN where
+        unknown) for the closed loop; it integrates only while commands arrive (frozen once
+        they time out, like the master's holds).
+        """
         now = time.monotonic() if now is None else now
         with self._lock:
+            loop = self.loop
+            if loop is not None:
+                if encoders is not None and not self._timed_out(now):
+                    loop.update(encoders[0], encoders[1], now)
             self._step_joints(now)
+            if loop is not None:
+                loop.applied(self.correction)
+                loop.record(now, self.position)
             self._step_feed(now)
             self._last_step = now
             return self.counts()
@@ -329,27 +374,45 @@ class SetpointGenerator:
         return np.clip(np.append(cables, feed), self.min_counts, self.max_counts)
 
     def _step_joints(self, now):
+        """
+        Step the nominal setpoint along the segment and the target (nominal + correction).
+
+        The clamps act on the target's step (from the last target to the new one); a shortened
+        step shortens the nominal step and the correction's change by the same fraction.
+        """
         segment = self._joints.segment
         if segment is None:
-            self.velocity[:] = 0.0
-            return
-        desired, velocity = segment.evaluate(now)
+            desired = self.position.copy()
+            velocity = np.zeros_like(desired)
+            if self.loop is None:
+                self.velocity[:] = 0.0
+                return
+        else:
+            desired, velocity = segment.evaluate(now)
         start = self.position.copy()
         delta = desired - start
-        lengths, reason = self._feasible(start + delta)
+        start_target = start + self.correction
+        target_delta = (desired if self.loop is None
+                        else self.loop.target(desired, self.limits)) - start_target
+        if not np.any(target_delta) and segment is None:
+            self.velocity[:] = 0.0
+            return
+        lengths, reason = self._feasible(start_target + target_delta)
         if reason is None:
+            self.correction = start_target + target_delta - desired
             self.position, self.velocity, self._lengths = desired, velocity, lengths
             return
         low, high = 0.0, 1.0
         best = self._lengths
         for _ in range(12):
             mid = 0.5 * (low + high)
-            candidate, why = self._feasible(start + mid * delta)
+            candidate, why = self._feasible(start_target + mid * target_delta)
             if why is None:
                 low, best = mid, candidate
             else:
                 high, reason = mid, why
         self.position = start + low * delta
+        self.correction = start_target + low * target_delta - self.position
         self.velocity = low * delta / self.dt
         self._lengths = best
         self._report(reason, f'{reason.replace("_", " ")} limit: setpoint step shortened '
@@ -398,6 +461,9 @@ class SetpointGenerator:
             self._update_scaling_arrays()
             self.position[:] = 0.0
             self.velocity[:] = 0.0
+            self.correction[:] = 0.0
+            if self.loop is not None:
+                self.loop.reset()
             self._lengths = np.zeros((self.n, 3))
             self._joints.segment = None
         return self._zero.copy()
@@ -418,4 +484,5 @@ class SetpointGenerator:
                 'feed_command_age': (None if self._feed.last_arrival is None
                                      else now - self._feed.last_arrival),
                 'command_period': self._joints.period,
+                'closed_loop': None if self.loop is None else self.loop.status(),
             }
