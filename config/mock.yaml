@@ -42,6 +42,10 @@ hardware_bridge:
     encoder_counts_per_rad: 2607.594587618  # encoder counts per radian
     encoder_directions: [1]  # direction of every encoder channel, pitch/yaw per joint
     encoder_zero_offsets: [0.0]  # encoder counts at angle 0, pitch/yaw per joint (one=all)
+    closed_loop: false  # correct the joint targets from the joint encoders (integral loop)
+    closed_loop_gain: 2.0  # closed loop: integral gain (1/s; time constant = 1/gain)
+    closed_loop_max_correction: 0.1  # closed loop: bound of each pitch/yaw correction (rad)
+    closed_loop_delay: 0.03  # closed loop: setpoint-to-encoder delay (drive lag + 1 SYNC, s)
     mock_lag: 0.02  # mock: time constant of a drive following its setpoint (s)
     mock_speed_factor: 2.0  # mock: drive speed limit as a multiple of the command limits
     mock_cable_elasticity: 0.0  # mock: fraction of every length change lost to stretch

@@ -11,6 +11,8 @@ A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side ha
                 `diagnostics_period`
     services    ~/enable (std_srvs/SetBool), ~/quick_stop (std_srvs/Trigger),
                 ~/zero (std_srvs/Trigger: the current pose is the straight pose)
+Closed loop on the joint encoders (`closed_loop`, off on the robot): see `hardware.joint_loop`;
+its correction is reported in the bridge status (`closed_loop_max_correction_rad`, ...).
 Parameters: `hardware.bus_config.DEFAULTS` (one ROS parameter per entry, read-only) plus
 `joint_states_period`, `diagnostics_period`; defaults in config/hardware_bridge.yaml (the
 robot: socketcan, can0, 1 Mbit/s), config/mock.yaml simulates the robot on a virtual bus.
@@ -262,6 +264,12 @@ class HardwareBridge(Node):
         message = snapshot.hold_reason or 'following commands'
         if setpoints['clamped_recently']:
             message += f'; clamped: {setpoints["last_clamp"]}'
+        loop = setpoints['closed_loop']
+        if loop is not None and loop['at_bound']:
+            # The loop cannot remove the error of these channels: say so, never silently.
+            level = max(level, DiagnosticStatus.WARN)
+            message += (f'; closed loop: {loop["at_bound"]} correction(s) at the bound '
+                        f'{self.config.closed_loop_max_correction:g} rad')
         values = {
             'goal': snapshot.goal,
             'motion_allowed': str(snapshot.motion_allowed).lower(),
@@ -278,6 +286,13 @@ class HardwareBridge(Node):
         }
         for kind, count in setpoints['clamp_counts'].items():
             values[f'clamped_{kind}'] = str(count)
+        values['closed_loop'] = str(loop is not None).lower()
+        if loop is not None:
+            values['closed_loop_max_correction_rad'] = f'{loop["max_correction"]:.5f}'
+            values['closed_loop_max_error_rad'] = f'{loop["max_error"]:.5f}'
+            values['closed_loop_corrections_at_bound'] = str(loop['at_bound'])
+            values['closed_loop_limited_by_joint_limit'] = str(loop['limited'])
+            values['closed_loop_updates'] = str(loop['updates'])
         return _status(f'{NODE_NAME}: bridge', level, message, 'hardware_bridge', values)
 
     def _node_status(self, node, state):
