@@ -146,8 +146,11 @@ def test_sync_rate_and_pdo_layout(rig):
     wait_for(lambda: len(rig.recorder.of(ol.SYNC_COB_ID)) > 60, 3.0, what='60 SYNCs')
     syncs = rig.recorder.of(ol.SYNC_COB_ID)
     assert all(data == b'' for _, data in syncs)
-    periods = np.diff([t for t, _ in syncs[5:]])
-    assert abs(periods.mean() - 0.01) < 0.01 * 0.05, periods.mean()
+    # The SYNC rate as the slope of time over SYNC count: one frame the listener took late
+    # (a busy machine) moves it far less than it moves the mean of the differences.
+    times = np.array([t for t, _ in syncs[5:]])
+    period = np.polyfit(np.arange(len(times)), times, 1)[0]
+    assert abs(period - 0.01) < 0.01 * 0.05, period
     t0 = syncs[10][0]
     t1 = syncs[-1][0]
     n_sync = len([1 for t, _ in syncs if t0 <= t < t1])

@@ -24,10 +24,7 @@ import time
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError, DEFAULTS
@@ -35,6 +32,7 @@ from snake_path_follower.hardware.drive_master import DriveMaster
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
+from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import SetBool, Trigger
 
 NODE_NAME = 'hardware_bridge'
@@ -339,27 +337,10 @@ def _status(name, level, message, hardware_id, values):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = HardwareBridge()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        executor.spin()
-    except (ConfigError, InvalidParameterTypeException,
-            InvalidParameterValueException) as error:
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'invalid parameters: {error}')
-        return 1
-    except (OSError, can.CanError) as error:  # e.g. no can0, or SocketCAN missing
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot open the CAN bus: {error}')
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(HardwareBridge, NODE_NAME, args, start_errors={
+        (ConfigError, *PARAMETER_ERRORS): 'invalid parameters',
+        (OSError, can.CanError): 'cannot open the CAN bus',  # e.g. no can0, no SocketCAN
+    })
 
 
 if __name__ == '__main__':

@@ -18,12 +18,11 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.nodes.qos import LATCHED_PATH
+from snake_path_follower.nodes.spin import run_node
 from snake_path_follower.path_files import load_points, PathFileError, scenario_points
 
 
@@ -113,21 +112,8 @@ class PathPublisher(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PathPublisher()
-        rclpy.spin(node)
-    except PathFileError as error:
-        rclpy.logging.get_logger('path_publisher').error(f'cannot publish a path: {error}')
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(PathPublisher, 'path_publisher', args, threads=1,
+                    start_errors={(PathFileError,): 'cannot publish a path'})
 
 
 if __name__ == '__main__':

@@ -33,10 +33,7 @@ from geometry_msgs.msg import Point
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
@@ -44,6 +41,7 @@ from snake_path_follower.nodes.conversions import (
 from snake_path_follower.nodes.planner_session import (
     ConfigError, ERROR, PlannerConfig, PlannerSession)
 from snake_path_follower.nodes.qos import LATCHED_PATH
+from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -321,24 +319,8 @@ def _names(n_sections):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Planner()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        executor.spin()
-    except (ConfigError, InvalidParameterTypeException,
-            InvalidParameterValueException) as error:
-        rclpy.logging.get_logger('planner').fatal(f'invalid parameters: {error}')
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(Planner, 'planner', args, start_errors={
+        (ConfigError, *PARAMETER_ERRORS): 'invalid parameters'})
 
 
 if __name__ == '__main__':
