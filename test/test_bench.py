@@ -8,7 +8,8 @@ import pytest
 from scipy.optimize import check_grad
 
 from snake_path_follower.bench.metrics import bending_angles, body_samples, PathDistance
-from snake_path_follower.bench.sqp_baseline import chain_points, SqpFollower
+from snake_path_follower.bench.sqp_baseline import (chain_points, nearest_on_polyline,
+                                                    PaperSqpFollower, SqpFollower)
 from snake_path_follower.core.kinematics import joint_rotation
 
 RADIUS = 0.3
@@ -89,6 +90,42 @@ def test_sqp_respects_the_joint_limit_on_a_too_tight_arc():
     assert distance.distances(result.points[-1:])[0] < 1e-3
 
 
+def test_paper_sqp_straight_path_gives_straight_body():
+    # The paper's form: minimise max_i d_i + 10 d_tip (epigraph, finite differences). Its
+    # optimum is a kink of every d_i, where SLSQP ends on a failed line search: the answer is
+    # still the straight body, to the finite differences' resolution.
+    path = np.column_stack([np.linspace(0.0, 1.0, 201), np.zeros(201), np.zeros(201)])
+    sqp = PaperSqpFollower([0.2] * 4, math.radians(30.0), path)
+    sqp.angles = np.random.default_rng(2).uniform(-0.05, 0.05, 8)
+    result = sqp.step(0.9)
+    np.testing.assert_allclose(result.pitch, 0.0, atol=1e-4)
+    np.testing.assert_allclose(result.yaw, 0.0, atol=1e-4)
+    np.testing.assert_allclose(result.points[:, 1:], 0.0, atol=2e-5)
+    np.testing.assert_allclose(result.points[-1], [0.9, 0.0, 0.0], atol=1e-7)
+    assert 0.0 <= sqp.bound < 2e-5    # t: the largest joint distance
+
+
+def test_paper_sqp_puts_every_joint_on_a_circle_arc():
+    # As the summed-squares test above, fed in in 5 warm-started steps on a 5 mm polyline of
+    # the arc (its chords sag by 10 um): every joint on the arc, the epigraph bound t (nearly)
+    # active.
+    link = 0.1
+    path = arc_points(spacing=5e-3)
+    sqp = PaperSqpFollower([link] * 4, math.radians(40.0), path)
+    for base in np.linspace(0.0, 0.4, 5):
+        result = sqp.step(base)
+        assert np.max(bending_angles(result.points)) <= math.radians(40.0) + 1e-12
+    chord = 2.0 * math.asin(link / (2.0 * RADIUS))
+    expected = np.array([[RADIUS * math.sin(k * chord), RADIUS * (1 - math.cos(k * chord)), 0]
+                         for k in range(5)])
+    np.testing.assert_allclose(result.points, expected, atol=2e-5)
+    np.testing.assert_allclose(bending_angles(result.points), [chord / 2] + [chord] * 3,
+                               atol=2e-4)
+    distances = np.sqrt(nearest_on_polyline(result.points[1:], path)[1])
+    assert np.max(distances) - 1e-9 <= sqp.bound <= np.max(distances) + 1e-6
+    assert distances[-1] < 1e-5
+
+
 def test_path_distance_is_exact_for_points_off_an_arc():
     distance = PathDistance(arc_points(spacing=1e-4), 1.0)
     centre = np.array([0.0, RADIUS, 0.0])
@@ -118,7 +155,8 @@ def test_suite_json_has_every_field(tmp_path, capsys):
     assert main(['--json', '--output', str(output), '--scenarios', 's_bend',
                  '--interpolations', 'triangle', '--repeats', '1', '--max-steps', '30',
                  '--sections', '6', '12', '--points', '200', '2000', '--scaling-budget', '0.3',
-                 '--sqp', 'analytic', '--sqp-steps', '8', '--skip-ros']) == 0
+                 '--sqp', 'analytic', 'paper', '--sqp-steps', '8', '--sqp-paper-steps', '2',
+                 '--skip-ros']) == 0
     printed = json.loads(capsys.readouterr().out)
     results = json.loads(output.read_text())
     assert printed == results
@@ -138,10 +176,16 @@ def test_suite_json_has_every_field(tmp_path, capsys):
             row['follower_tip_deviation_max_mm'], abs=1e-6)
     limited = next(r for r in core if r['joint_limits'])
     assert limited['max_angle_deg'] <= 30.0 + 1e-6
-    (sqp,) = results['sqp']
+    sqp, paper = results['sqp']
     assert sqp['steps'] == 8 and sqp['max_angle_deg'] <= 30.0 + 1e-6
-    (comparison,) = results['comparisons']
-    assert comparison['speedup'] > 0 and comparison['tip_accuracy_ratio'] is not None
+    assert sqp['variant'] == 'analytic' and sqp['feed_steps'] == 30
+    assert paper['variant'] == 'paper' and paper['role'] == 'issue'
+    assert paper['steps'] == 2 and paper['feed_steps'] == 30 and not paper['complete']
+    assert paper['max_angle_deg'] <= 30.0 + 1e-6
+    for comparison in results['comparisons']:
+        assert comparison['speedup'] > 0 and comparison['tip_accuracy_ratio'] is not None
+    assert [c['issue_baseline'] for c in results['comparisons']] == [False, True]
+    assert results['comparisons'][1]['steps_compared'] == 2
     scaling = results['scaling']
     assert [r['n_sections'] for r in scaling['sections']] == [6, 12] * 3
     assert [r['requested_points'] for r in scaling['points']] == [200, 2000]
@@ -153,5 +197,9 @@ def test_suite_json_has_every_field(tmp_path, capsys):
     for key in ('path_latency', 'planner_compute', 'joint_states', 'can', 'peak_rss_mb'):
         assert key in ros
     names = [t['name'] for t in results['targets']]
-    assert len(names) == 8   # one SQP variant: one speed-up and one accuracy row
+    assert len(names) == 10   # two SQP variants: a speed-up and an accuracy row each
+    # The issue's targets (vs the paper's formulation) come first and say so.
+    assert "the issue's target" in results['targets'][1]['target']
+    assert 'paper' in results['targets'][1]['name']
+    assert 'reference' in results['targets'][3]['target']
     assert all(t['passed'] in (True, False, None) for t in results['targets'])

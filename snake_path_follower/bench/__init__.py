@@ -4,12 +4,16 @@ Benchmark suite: `python -m snake_path_follower.bench` (installed as `bench`).
 Runs, in one process and one run (so every ratio compares numbers measured side by side):
     core        the path follower on the paper's S-bend and conic helix, with/without limits,
                 both interpolations: time per step, deviations, max angle, iterations
-    baselines   the paper's numerical method (one SLSQP solve per step) on the same feed
+    baselines   the paper's numerical method (one SLSQP solve per step) on the same feed, in
+                its own formulation (max joint distance + weighted tip distance, finite
+                differences: the issue's baseline) and in two stronger ones (summed squares,
+                finite differences / exact gradients)
     scaling     time per step against sections (6..96) and target points (20..20 000)
     ros_loop    the real nodes in mock mode: Path -> first command latency, planner compute,
                 joint_states period and jitter, CAN frames and bus load, peak RSS
 and prints tables (or JSON with --json) with the issue's targets marked pass / MISS.
---quick keeps the whole run under a minute. scipy is needed here only, never by the core.
+--quick keeps the whole run under a minute (the paper-form SQP, about 0.5 s a step, then runs
+only the first steps of the feed). scipy is needed here only, never by the core.
 """
 
 import argparse
@@ -18,15 +22,18 @@ import json
 import platform
 import sys
 
+SQP_VARIANTS = ['paper', 'numeric', 'analytic']
 FULL = {
     'repeats': 3, 'sections': [6, 12, 24, 48, 96], 'points': [20, 50, 200, 2000, 20000],
-    'scaling_budget_s': None, 'sqp': ['analytic', 'numeric'], 'sqp_steps': None,
-    'ros_duration_s': 60.0, 'latency_trials': 10, 'sqp_scenarios': None,
+    'scaling_budget_s': None, 'sqp': list(SQP_VARIANTS), 'sqp_steps': None,
+    'sqp_paper_steps': None, 'ros_duration_s': 60.0, 'latency_trials': 10,
+    'sqp_scenarios': None,
 }
 QUICK = {
     'repeats': 2, 'sections': [6, 12, 24, 48, 96], 'points': [20, 200, 2000, 20000],
-    'scaling_budget_s': 0.8, 'sqp': ['analytic', 'numeric'], 'sqp_steps': None,
-    'ros_duration_s': 8.0, 'latency_trials': 3, 'sqp_scenarios': ['s_bend'],
+    'scaling_budget_s': 0.8, 'sqp': list(SQP_VARIANTS), 'sqp_steps': None,
+    'sqp_paper_steps': 12, 'ros_duration_s': 8.0, 'latency_trials': 3,
+    'sqp_scenarios': ['s_bend'],
 }
 
 
@@ -45,9 +52,12 @@ def parse_args(argv):
     parser.add_argument('--points', type=int, nargs='*', help='target point counts')
     parser.add_argument('--scaling-budget', type=float, dest='scaling_budget_s',
                         help='seconds per sections run (stops early, marked incomplete)')
-    parser.add_argument('--sqp', nargs='*', choices=['analytic', 'numeric'],
-                        help='SQP gradient variants to run (none: skip the baseline)')
-    parser.add_argument('--sqp-steps', type=int, help='cap the SQP steps')
+    parser.add_argument('--sqp', nargs='*', choices=SQP_VARIANTS,
+                        help="SQP variants to run: the paper's formulation, summed squares "
+                             'with finite differences / exact gradients (none: skip them)')
+    parser.add_argument('--sqp-steps', type=int, help='cap the steps of every SQP variant')
+    parser.add_argument('--sqp-paper-steps', type=int,
+                        help="cap the steps of the paper's SQP (default: all; --quick: 12)")
     parser.add_argument('--sqp-scenarios', nargs='*',
                         help='scenarios the SQP baseline runs on (default: all; --quick: s_bend)')
     parser.add_argument('--skip-ros', action='store_true', help='leave out the ROS loop')
@@ -73,10 +83,11 @@ def run(args):
                                              repeats=args.repeats, max_steps=args.max_steps)
     results['core'] = core_rows
     if args.sqp_scenarios is not None:
-        feeds = {name: feed for name, feed in feeds.items() if name in args.sqp_scenarios}
+        feeds = {name: run for name, run in feeds.items() if name in args.sqp_scenarios}
     if args.sqp:
         results['sqp'], results['comparisons'] = core_bench.baseline_suite(
-            core_rows, feeds, gradients=args.sqp, max_steps=args.sqp_steps)
+            core_rows, feeds, gradients=args.sqp, max_steps=args.sqp_steps,
+            step_caps={'paper': args.sqp_paper_steps})
     else:
         results['sqp'], results['comparisons'] = [], []
     sections_rows, exponents = scaling.sections_scaling(

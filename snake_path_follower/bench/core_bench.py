@@ -140,23 +140,50 @@ def run_follower(scenario, *, interpolation='triangle', use_joint_limits=True, r
     return figures, feed, points
 
 
-def run_sqp(scenario, feed, *, gradients='analytic', max_steps=None, use_joint_limits=True):
-    """Run the SQP baseline through the same base displacements; return its figures dict."""
-    from snake_path_follower.bench.sqp_baseline import SqpFollower
+# The SQP variants: (formulation, gradients, label, role). 'paper' is the paper's own
+# formulation, the baseline the issue's targets (and the paper's 2000 x / 50 x) refer to; the
+# other two are stronger optimisers of a smooth objective, kept so the margin is visible.
+SQP_VARIANTS = {
+    'paper': ('paper', 'numeric', "SQP paper's form: max dist + w tip, finite diff", 'issue'),
+    'numeric': ('sum_squares', 'numeric', 'SQP sum of squares, finite diff', 'stronger'),
+    'analytic': ('sum_squares', 'analytic', 'SQP sum of squares, exact gradients',
+                 'strongest'),
+}
+# Untimed steps on a copy before a timed SQP run (one for the slow paper form: it is only to
+# load the code paths, and each step of it costs about half a second).
+SQP_WARMUP_STEPS = {'paper': 1, 'numeric': 3, 'analytic': 3}
 
-    sqp = SqpFollower(scenario.link_lengths, scenario.joint_limit,
-                      np.asarray(scenario.targets.points), gradients=gradients,
-                      use_joint_limits=use_joint_limits)
+
+def run_sqp(scenario, feed, *, variant='analytic', max_steps=None, use_joint_limits=True):
+    """
+    Run an SQP baseline through the same base displacements; return its figures dict.
+
+    variant: a key of SQP_VARIANTS. max_steps: run only the first max_steps steps of the feed
+    (warm-started as in the full run; `complete` is then False and `feed_steps` says of how
+    many).
+    """
+    from snake_path_follower.bench.sqp_baseline import PaperSqpFollower, SqpFollower
+
+    formulation, gradients, label, role = SQP_VARIANTS[variant]
+
+    def new_follower():
+        targets = np.asarray(scenario.targets.points)
+        if formulation == 'paper':
+            return PaperSqpFollower(scenario.link_lengths, scenario.joint_limit, targets,
+                                    use_joint_limits=use_joint_limits)
+        return SqpFollower(scenario.link_lengths, scenario.joint_limit, targets,
+                           gradients=gradients, use_joint_limits=use_joint_limits)
+
+    sqp = new_follower()
     steps = feed if max_steps is None else feed[:max_steps]
     # Warm-up on a copy, so that the timed run starts from the straight body as ours does.
-    warm = SqpFollower(scenario.link_lengths, scenario.joint_limit,
-                       np.asarray(scenario.targets.points), gradients=gradients,
-                       use_joint_limits=use_joint_limits)
-    for base in steps[:3]:
+    warm = new_follower()
+    for base in steps[:SQP_WARMUP_STEPS[variant]]:
         warm.step(base)
     step_times = []
     points = []
     iterations = []
+    evaluations = []
     failures = 0
     for base in steps:
         before = time.perf_counter()
@@ -164,17 +191,23 @@ def run_sqp(scenario, feed, *, gradients='analytic', max_steps=None, use_joint_l
         step_times.append(time.perf_counter() - before)
         points.append(result.points)
         iterations.append(result.iterations)
+        evaluations.append(result.evaluations)
         failures += 0 if result.success else 1
     figures = {
-        'method': f'SQP (SLSQP, {gradients} gradients)',
+        'method': label,
+        'variant': variant,
+        'role': role,
+        'formulation': formulation,
         'scenario': scenario.name,
         'gradients': gradients,
         'joint_limits': bool(use_joint_limits),
         'steps': len(steps),
+        'feed_steps': len(feed),
         'complete': len(steps) == len(feed),
         'time_per_step': time_summary(step_times),
         'iterations_total': int(sum(iterations)),
         'iterations_max': int(max(iterations, default=0)),
+        'evaluations_median': float(np.median(evaluations)) if evaluations else None,
         'failed_solves': int(failures),
     }
     figures.update(deviation_summary(scenario.distance, points))
@@ -183,7 +216,12 @@ def run_sqp(scenario, feed, *, gradients='analytic', max_steps=None, use_joint_l
 
 def core_suite(scenario_names=SCENARIO_NAMES, interpolations=INTERPOLATIONS, repeats=3,
                max_steps=None):
-    """Every scenario x limits on/off x interpolation; returns (rows, feeds of limited runs)."""
+    """
+    Every scenario x limits on/off x interpolation; return (rows, feeds of the limited runs).
+
+    feeds: {scenario name: (Scenario, base displacements, our joint points per step)} of the
+    first interpolation's run with limits, the feed the SQP baselines follow.
+    """
     rows = []
     feeds = {}
     for name in scenario_names:
@@ -196,30 +234,47 @@ def core_suite(scenario_names=SCENARIO_NAMES, interpolations=INTERPOLATIONS, rep
                 figures.update(deviation_summary(scenario.distance, points))
                 rows.append(figures)
                 if use_limits and interpolation == interpolations[0]:
-                    feeds[name] = (scenario, feed)
+                    feeds[name] = (scenario, feed, points)
     return rows, feeds
 
 
-def baseline_suite(core_rows, feeds, gradients=('analytic', 'numeric'), max_steps=None):
-    """SQP on the same feed as our limited runs; speed-up and accuracy ratios in the same run."""
+def baseline_suite(core_rows, feeds, gradients=('analytic', 'numeric', 'paper'),
+                   max_steps=None, step_caps=None):
+    """
+    SQP on the same feed as our limited runs; speed-up and accuracy ratios in the same run.
+
+    gradients: the SQP_VARIANTS to run (named so for the --sqp option). max_steps caps every
+    variant's steps; step_caps ({variant: steps}) caps single variants further.
+    """
     comparisons = []
     sqp_rows = []
-    for name, (scenario, feed) in feeds.items():
+    for name, (scenario, feed, our_points) in feeds.items():
         ours = _find(core_rows, name, True)
         plain = _find(core_rows, name, False)
         for kind in gradients:
-            sqp = run_sqp(scenario, feed, gradients=kind, max_steps=max_steps)
+            caps = [c for c in (max_steps, (step_caps or {}).get(kind)) if c is not None]
+            sqp = run_sqp(scenario, feed, variant=kind, max_steps=min(caps) if caps else None)
             sqp_rows.append(sqp)
+            # The accuracy ratios compare the same steps: ours over the SQP's subset if it
+            # ran only the first steps (the path's start is easier than its bends).
+            ours_same = (ours if sqp['complete'] else
+                         deviation_summary(scenario.distance, our_points[:sqp['steps']]))
             comparisons.append({
                 'scenario': name,
                 'baseline': sqp['method'],
+                'variant': kind,
+                'role': sqp['role'],
+                'issue_baseline': sqp['role'] == 'issue',
                 'ours': f"PF with limits ({ours['interpolation']})",
                 'speedup': _ratio(sqp['time_per_step']['median_ms'],
                                   ours['time_per_step']['median_ms']),
+                'steps_compared': sqp['steps'],
+                'ours_tip_deviation_max_mm': ours_same['tip_deviation_max_mm'],
+                'ours_body_deviation_max_mm': ours_same['body_deviation_max_mm'],
                 'tip_accuracy_ratio': _ratio(sqp['tip_deviation_max_mm'],
-                                             ours['tip_deviation_max_mm']),
+                                             ours_same['tip_deviation_max_mm']),
                 'envelope_ratio': _ratio(sqp['body_deviation_max_mm'],
-                                         ours['body_deviation_max_mm']),
+                                         ours_same['body_deviation_max_mm']),
                 'plain_time_median_ms': plain['time_per_step']['median_ms'],
                 'limits_overhead': _ratio(ours['time_per_step']['median_ms'],
                                           plain['time_per_step']['median_ms']),

@@ -58,12 +58,19 @@ def evaluate_targets(results):
                    and r['joint_limits'] and r['interpolation'] == 'triangle'), None)
     add('S-bend with limits (triangle): time per step, median', '<= 0.1 ms (aim 0.05)',
         _get(s_bend, 'time_per_step', 'median_ms'), 'ms', lambda v: v <= 0.1)
-    for comparison in results.get('comparisons', []):
-        if comparison['scenario'] != 's_bend':
-            continue
-        add(f"S-bend: speed-up vs {comparison['baseline']}", '>= 1000 x',
+    # Against the paper's own formulation (the issue's baseline) the targets are judged as
+    # the issue states them; against the stronger SQPs the same bars are shown as a reference.
+    comparisons = sorted((c for c in results.get('comparisons', [])
+                          if c['scenario'] == 's_bend'),
+                         key=lambda c: not c.get('issue_baseline', False))
+    for comparison in comparisons:
+        if comparison.get('issue_baseline'):
+            scope = "the issue's target: vs the paper's formulation"
+        else:
+            scope = "reference: vs a stronger SQP than the paper's"
+        add(f"S-bend: speed-up vs {comparison['baseline']}", f'>= 1000 x ({scope})',
             comparison['speedup'], 'x', lambda v: v >= 1000.0)
-        add(f"S-bend: tip deviation, {comparison['baseline']} / ours", '>= 10 x',
+        add(f"S-bend: tip deviation, {comparison['baseline']} / ours", f'>= 10 x ({scope})',
             comparison['tip_accuracy_ratio'], 'x', lambda v: v >= 10.0)
     add('cost per step, 200 to 20 000 target points (max / min median)', '<= 1.3 x',
         _get(results, 'scaling', 'points_spread'), 'x', lambda v: v <= 1.3)
@@ -79,6 +86,47 @@ def evaluate_targets(results):
     add('Path -> first joint_commands latency, worst of the trials', '<= 20 ms',
         _get(ros, 'path_latency', 'max_ms'), 'ms', lambda v: v <= 20.0)
     return targets
+
+
+def _baseline_table(core_rows, sqp_rows, comparisons):
+    """Ours and every SQP variant side by side, with our speed-up and accuracy against each."""
+    rows = []
+    subset = False
+    for scenario in dict.fromkeys(r['scenario'] for r in sqp_rows):
+        for core in core_rows:
+            if core['scenario'] != scenario or core['interpolation'] != 'triangle':
+                continue
+            label = 'ours: PF ' + ('with' if core['joint_limits'] else 'without') + ' limits'
+            rows.append([scenario, label, '-', str(core['steps']),
+                         core['time_per_step']['median_ms'], core['time_per_step']['p95_ms'],
+                         core['tip_deviation_max_mm'], core['body_deviation_max_mm'],
+                         core['max_angle_deg'], core['iterations_total'], None, None, None,
+                         None])
+        for sqp in (r for r in sqp_rows if r['scenario'] == scenario):
+            comparison = next((c for c in comparisons if c['scenario'] == scenario
+                               and c['baseline'] == sqp['method']), {})
+            steps = str(sqp['steps'])
+            if not sqp['complete']:
+                steps = f"{sqp['steps']}/{sqp['feed_steps']}*"
+                subset = True
+            rows.append([scenario, sqp['method'], sqp['role'], steps,
+                         sqp['time_per_step']['median_ms'], sqp['time_per_step']['p95_ms'],
+                         sqp['tip_deviation_max_mm'], sqp['body_deviation_max_mm'],
+                         sqp['max_angle_deg'], sqp['iterations_total'], sqp['failed_solves'],
+                         comparison.get('speedup'), comparison.get('tip_accuracy_ratio'),
+                         comparison.get('envelope_ratio')])
+    title = ('Ours against the SQP baselines (SLSQP per step, warm-started, same feed, same run; '
+             "ratios: SQP / ours with limits; role 'issue' = the paper's formulation, the one "
+             "the issue's targets refer to)")
+    if subset:
+        title += ('\n  * n/N: only the first n of the N feed steps, warm-started as in a full '
+                  'run (time per step: their median; tip dev, envelope: over those steps; '
+                  'the ratios compare ours over the same n steps)')
+    title += ("\n  failed: SLSQP's own verdict; the paper's form mostly ends on a failed line "
+              'search at the kink of w d_tip at d_tip = 0, its optimum (the result is used)')
+    return table(title, ['scenario', 'method', 'role', 'steps', 'median ms', 'p95 ms',
+                         'tip dev mm', 'envelope mm', 'max angle deg', 'iter total', 'failed',
+                         'speed-up x', 'tip dev ratio x', 'envelope ratio x'], rows)
 
 
 def render(results):
@@ -100,21 +148,7 @@ def render(results):
          for r in core_rows]))
     sqp_rows = results.get('sqp', [])
     if sqp_rows:
-        parts.append(table(
-            'Baseline: SQP per step (SLSQP, warm-started, same feed as ours)',
-            ['scenario', 'method', 'steps', 'median ms', 'p95 ms', 'tip dev mm', 'envelope mm',
-             'max angle deg', 'iter total', 'failed'],
-            [[r['scenario'], r['method'], r['steps'], r['time_per_step']['median_ms'],
-              r['time_per_step']['p95_ms'], r['tip_deviation_max_mm'],
-              r['body_deviation_max_mm'], r['max_angle_deg'], r['iterations_total'],
-              r['failed_solves']] for r in sqp_rows]))
-        parts.append(table(
-            'Ours against the baselines (same run)',
-            ['scenario', 'baseline', 'speed-up x', 'tip dev ratio x', 'envelope ratio x',
-             'plain PF median ms', 'limits cost x'],
-            [[c['scenario'], c['baseline'], c['speedup'], c['tip_accuracy_ratio'],
-              c['envelope_ratio'], c['plain_time_median_ms'], c['limits_overhead']]
-             for c in results.get('comparisons', [])]))
+        parts.append(_baseline_table(core_rows, sqp_rows, results.get('comparisons', [])))
     scaling = results.get('scaling', {})
     if scaling.get('sections'):
         exponents = scaling.get('sections_exponent', {})

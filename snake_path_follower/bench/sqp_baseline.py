@@ -9,11 +9,19 @@ arccos(cos pitch cos yaw) <= Phi_m, written as cos pitch cos yaw >= cos Phi_m). 
 lengths hold by construction (the joints are placed by forward kinematics). Each solve is
 warm-started from the previous step's angles.
 
-The objective is the sum of squared distances of a_2..a_(n+1) from the path (smooth, unlike
-the maximum; the paper does not give its exact form), the tip's term weighted by tip_weight.
+Two formulations, on the same chain, path and distance code:
+- SqpFollower: the sum of squared distances of a_2..a_(n+1) from the path (smooth), the tip's
+  term weighted by tip_weight. A stronger optimiser than the paper's: gradients either exact
+  (analytic Jacobian of the chain: the strongest baseline) or by finite differences.
+- PaperSqpFollower: the paper's own formulation (section 4.1: "the maximum distance between
+  the joints of the manipulator and ideal path is used to build the objective function", the
+  tip's distance "weighted by a factor"): minimise max_i d_i + w d_tip, in the epigraph form
+  SLSQP can take (minimise t + w d_tip subject to d_i <= t for every joint), variables the
+  joint angles and t, every derivative by finite differences (scipy's default when no jac is
+  given, as MATLAB's fmincon without gradients). This is the baseline the paper's figures
+  (230 ms per step, 1.3 mm tip deviation) and the issue's targets refer to.
 The path is the target polyline with the feed axis behind the entry point, where the joints
-not yet fed in lie. Gradients are either exact (analytic Jacobian of the chain: the strongest
-baseline) or by finite differences, as MATLAB's fmincon does when given none (as in the paper).
+not yet fed in lie. Each solve is warm-started from the previous step's angles.
 
 scipy is a benchmark-only dependency: it is imported here, never by the core library.
 """
@@ -31,6 +39,11 @@ from snake_path_follower.core.kinematics import joint_rotation
 # is thousands of radians and the line search gives up), and ftol = 1e-14 dm^2 still means
 # deviations resolved to about 10 nm.
 OBJECTIVE_SCALE = 1e2
+# The paper's formulation is in metres; SLSQP's ftol of 1e-9 m = 1e-6 mm, the size of fmincon's
+# default tolerances in the paper's millimetres (an assumption: the paper gives none). Its cost
+# per step hardly depends on it (1e-10..1e-7 m measured): the kink of w d_tip at d_tip = 0, the
+# optimum, ends most solves on a failed line search, not on ftol.
+PAPER_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -92,7 +105,7 @@ def nearest_on_polyline(points, vertices):
 
 
 class SqpFollower:
-    """Follow a path by one SLSQP solve per feed step (the paper's numerical method)."""
+    """Follow a path by one SLSQP solve per feed step, summed squared distances (stronger)."""
 
     def __init__(self, link_lengths, joint_limit, target_points, *, use_joint_limits=True,
                  tip_weight=10.0, gradients='analytic', tolerance=1e-14, max_iterations=200):
@@ -173,14 +186,7 @@ class SqpFollower:
         """Solve for the arrangement with the base fed in by base_displacement (m, as the core)."""
         self.base_displacement = float(base_displacement)
         self._evaluations = 0
-        if self.gradients == 'analytic':
-            fun, jac = (lambda x: self._objective(x, True)), True
-        else:
-            fun, jac = (lambda x: self._objective(x, False)), None
-        result = minimize(fun, self.angles, jac=jac, method='SLSQP', bounds=self.bounds,
-                          constraints=self.constraints,
-                          options={'ftol': self.tolerance, 'maxiter': self.max_iterations})
-        angles = np.asarray(result.x, dtype=float)
+        result, angles = self._solve()
         if self.use_joint_limits:
             # SLSQP may end a hair outside an active constraint; the arrangement published
             # must respect the limit, so pull every joint back onto its cone.
@@ -191,6 +197,17 @@ class SqpFollower:
         return SqpStep(points=points, pitch=angles[:self.n].copy(), yaw=angles[self.n:].copy(),
                        iterations=int(result.nit), evaluations=self._evaluations,
                        success=bool(result.success), message=str(result.message))
+
+    def _solve(self):
+        """Run SLSQP from the previous angles; return (scipy result, angles (2n,))."""
+        if self.gradients == 'analytic':
+            fun, jac = (lambda x: self._objective(x, True)), True
+        else:
+            fun, jac = (lambda x: self._objective(x, False)), None
+        result = minimize(fun, self.angles, jac=jac, method='SLSQP', bounds=self.bounds,
+                          constraints=self.constraints,
+                          options={'ftol': self.tolerance, 'maxiter': self.max_iterations})
+        return result, np.asarray(result.x, dtype=float)
 
     def _onto_cone(self, angles):
         """Scale joints whose bending exceeds the limit back onto it (same bending direction)."""
@@ -211,3 +228,73 @@ class SqpFollower:
             pitch[j] *= low
             yaw[j] *= low
         return np.concatenate([pitch, yaw])
+
+
+class PaperSqpFollower(SqpFollower):
+    """
+    Follow a path by the paper's own SQP: minimise max joint distance + w * tip distance.
+
+    Epigraph form: variables x = (pitch (n), yaw (n), t); minimise t + w d_tip(x) subject to
+    t - d_i(x) >= 0 for every joint a_2..a_(n+1) (the tip included) and, with limits, the cone
+    cos pitch_i cos yaw_i >= cos Phi_m and the bounds |pitch_i|, |yaw_i| <= Phi_m; t >= 0. No
+    derivative is given: SLSQP differences the objective and every constraint (2-point, step
+    sqrt(machine eps)), as fmincon does without gradients. Warm start: the previous step's
+    angles, t = their largest distance from the path (a feasible start).
+    """
+
+    def __init__(self, link_lengths, joint_limit, target_points, *, use_joint_limits=True,
+                 tip_weight=10.0, tolerance=PAPER_TOLERANCE, max_iterations=200):
+        """Set up as SqpFollower; the angles' bounds and cone are those of SqpFollower."""
+        super().__init__(link_lengths, joint_limit, target_points,
+                         use_joint_limits=use_joint_limits, tip_weight=tip_weight,
+                         gradients='numeric', tolerance=tolerance,
+                         max_iterations=max_iterations)
+        n = self.n
+        angle_bounds = self.bounds if self.bounds is not None else [(None, None)] * (2 * n)
+        self.paper_bounds = list(angle_bounds) + [(0.0, None)]
+        constraints = [{'type': 'ineq', 'fun': lambda x: x[-1] - self._distances(x)}]
+        if use_joint_limits:
+            cos_limit = np.cos(self.joint_limit)
+            constraints.append({
+                'type': 'ineq',
+                'fun': lambda x: np.cos(x[:n]) * np.cos(x[n:2 * n]) - cos_limit,
+            })
+        self.paper_constraints = tuple(constraints)
+        self.bound = 0.0          # t of the last solve: its largest joint distance (m)
+        self._cache = {}
+
+    def _distances(self, x):
+        """
+        Distances (n,) of a_2..a_(n+1) from the path for x = (pitch, yaw, t).
+
+        The objective and the constraints are differenced at the same points, so each
+        arrangement is computed once per step (cached on the angles' bytes).
+        """
+        key = x[:2 * self.n].tobytes()
+        distances = self._cache.get(key)
+        if distances is None:
+            self._evaluations += 1
+            n = self.n
+            points, _, _ = chain_points(self.base_displacement, x[:n], x[n:2 * n],
+                                        self.link_lengths)
+            _, dist_sq = nearest_on_polyline(points[1:], self.vertices)
+            distances = np.sqrt(dist_sq)
+            self._cache[key] = distances
+        return distances
+
+    def _paper_objective(self, x):
+        """Return t + w * d_tip (m)."""
+        return float(x[-1] + self.tip_weight * self._distances(x)[-1])
+
+    def _solve(self):
+        """Run SLSQP on (angles, t) from the previous angles; return (result, angles (2n,))."""
+        self._cache = {}
+        start = np.append(self.angles, 0.0)
+        start[-1] = float(np.max(self._distances(start)))
+        result = minimize(self._paper_objective, start, method='SLSQP',
+                          bounds=self.paper_bounds, constraints=self.paper_constraints,
+                          options={'ftol': self.tolerance, 'maxiter': self.max_iterations})
+        self._cache = {}
+        x = np.asarray(result.x, dtype=float)
+        self.bound = float(x[-1])
+        return result, x[:2 * self.n].copy()
