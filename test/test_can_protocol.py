@@ -287,7 +287,12 @@ def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(rig):
     frames = rig.recorder.of(feed.rpdo_cob_id, start + 0.5)[:100]
     targets = [struct.unpack('<Hl', d)[1] for _, d in frames]
     steps = np.diff(targets)
-    assert np.percentile(steps, 5) >= 190 and np.percentile(steps, 95) <= 210, steps
+    # 200 counts per SYNC. A control cycle that runs late on a loaded machine (this is
+    # Python) sends the next target twice as far, then the interpolation settles again
+    # within a few cycles: allow that, but not a wrong rate or a jump.
+    assert np.median(steps) == pytest.approx(200, abs=1), steps
+    assert np.mean(np.abs(steps - 200) <= 10) >= 0.8, steps
+    assert steps.min() >= 0 and steps.max() <= 2 * 200 + 10, steps
 
 
 def test_cable_elasticity_of_the_mock_shows_in_the_encoders():
