@@ -75,6 +75,17 @@ class NodeProcess:
     def alive(self):
         return self.process.poll() is None
 
+    def peak_rss_mb(self):
+        """Return the process's peak resident memory (VmHWM) in MB, None once it is gone."""
+        try:
+            with open(f'/proc/{self.process.pid}/status', encoding='ascii') as stream:
+                for line in stream:
+                    if line.startswith('VmHWM:'):
+                        return int(line.split()[1]) / 1024.0
+        except OSError:
+            return None
+        return None
+
     def stop(self, timeout=10.0):
         """Stop as Ctrl-C would (SIGINT), then harder; return the exit code."""
         if self.process.poll() is None:

@@ -20,10 +20,6 @@ not installed, as `python -m snake_path_follower.nodes.<name>` from this checkou
 
 import math
 import os
-import signal
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 
@@ -127,8 +123,6 @@ def measure_can(duration_s):
     }
 
 
-# ------------------------------------------------------------------------------ the nodes
-
 def config_path(name):
     """Return a config file of this checkout, else the installed one."""
     local = os.path.join(REPO_ROOT, 'config', name)
@@ -138,58 +132,7 @@ def config_path(name):
     return installed_config(name)
 
 
-def _node_command(executable, module):
-    """Return the installed executable if the package is installed, else `python -m`."""
-    try:
-        from snake_path_follower.node_processes import installed_executable
-        return [installed_executable(executable)]
-    except Exception:  # noqa: B902 - not installed (no ament index): run from this checkout
-        return [sys.executable, '-m', module]
-
-
-class _Process:
-    """A node subprocess with its output in a temporary log; stopped by its own pid only."""
-
-    def __init__(self, name, executable, module, params_file, env):
-        self.name = name
-        self.log = tempfile.NamedTemporaryFile('w+', prefix=f'bench-{name}-', suffix='.log')
-        command = _node_command(executable, module) + ['--ros-args', '--params-file',
-                                                       params_file]
-        self.process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT,
-                                        stdin=subprocess.DEVNULL, env=env)
-
-    def peak_rss_mb(self):
-        """Return the peak resident set (VmHWM) of the process in MB (None if it is gone)."""
-        try:
-            with open(f'/proc/{self.process.pid}/status', encoding='ascii') as stream:
-                for line in stream:
-                    if line.startswith('VmHWM:'):
-                        return int(line.split()[1]) / 1024.0
-        except OSError:
-            return None
-        return None
-
-    def alive(self):
-        """Return True while the process runs."""
-        return self.process.poll() is None
-
-    def output(self):
-        """Return the process's output so far."""
-        self.log.flush()
-        with open(self.log.name, encoding='utf-8', errors='replace') as stream:
-            return stream.read()
-
-    def stop(self):
-        """SIGINT (as Ctrl-C), then SIGKILL after 10 s."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(10.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(5.0)
-        self.log.close()
-
+# ------------------------------------------------------------------------------ the nodes
 
 def _ros_environment():
     """Return the environment for ROS: a domain of its own (as the tests), localhost only."""
@@ -197,9 +140,6 @@ def _ros_environment():
     if 'SPF_KEEP_ROS_DOMAIN' not in env:
         env['ROS_DOMAIN_ID'] = str(101 + os.getpid() % 100)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['PYTHONUNBUFFERED'] = '1'
-    env['PYTHONPATH'] = os.pathsep.join(
-        [REPO_ROOT] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
     return env
 
 
@@ -211,25 +151,6 @@ def _wait(predicate, timeout, what):
             return
         time.sleep(0.005)
     raise RuntimeError(f'timed out after {timeout:g} s waiting for {what}')
-
-
-def _path_message(points, frame_id, stamp):
-    """Build a nav_msgs/Path of the points (orientation left at identity)."""
-    from geometry_msgs.msg import PoseStamped
-    from nav_msgs.msg import Path
-
-    msg = Path()
-    msg.header.frame_id = frame_id
-    msg.header.stamp = stamp
-    for x, y, z in points:
-        pose = PoseStamped()
-        pose.header.frame_id = frame_id
-        pose.pose.position.x = float(x)
-        pose.pose.position.y = float(y)
-        pose.pose.position.z = float(z)
-        pose.pose.orientation.w = 1.0
-        msg.poses.append(pose)
-    return msg
 
 
 def _back_to_idle(node, reset, retract, timeout):
@@ -263,6 +184,8 @@ def _measure_nodes(duration_s, latency_trials):
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from snake_path_follower.core import scenarios
+    from snake_path_follower.node_processes import installed_config, NodeProcess
+    from snake_path_follower.nodes.path_publisher import path_message
     from snake_path_follower.nodes.qos import LATCHED_PATH
 
     processes = {}
@@ -316,12 +239,10 @@ def _measure_nodes(duration_s, latency_trials):
     spinner.start()
     points = np.asarray(scenarios.s_bend().resample(0.005).points)
     try:
-        processes['hardware_bridge'] = _Process(
-            'hardware_bridge', 'hardware_bridge', 'snake_path_follower.nodes.hardware_bridge',
-            config_path('mock.yaml'), env)
-        processes['planner'] = _Process(
-            'planner', 'planner', 'snake_path_follower.nodes.planner',
-            config_path('planner.yaml'), env)
+        processes['hardware_bridge'] = NodeProcess(
+            'hardware_bridge', [installed_config('mock.yaml')], env=env)
+        processes['planner'] = NodeProcess(
+            'planner', [installed_config('planner.yaml')], env=env)
         for process in processes.values():
             time.sleep(0.05)
             if not process.alive():
@@ -339,7 +260,7 @@ def _measure_nodes(duration_s, latency_trials):
             time.sleep(0.2)   # past any command of the previous trial still in flight
             with lock:
                 before = len(commands)
-            msg = _path_message(points, 'snake_base', node.get_clock().now().to_msg())
+            msg = path_message(points, 'snake_base', node.get_clock().now().to_msg())
             sent = time.perf_counter()
             path_publisher.publish(msg)
             _wait(lambda: len(commands) > before, 10.0, f'joint_commands (trial {trial})')
@@ -358,8 +279,8 @@ def _measure_nodes(duration_s, latency_trials):
         with lock:
             compute_ms.clear()
             first_state = len(states)
-        path_publisher.publish(_path_message(points, 'snake_base',
-                                             node.get_clock().now().to_msg()))
+        path_publisher.publish(
+            path_message(points, 'snake_base', node.get_clock().now().to_msg()))
         time.sleep(duration_s)
         with lock:
             recorded = states[first_state:]
@@ -367,7 +288,7 @@ def _measure_nodes(duration_s, latency_trials):
         rss = {name: process.peak_rss_mb() for name, process in processes.items()}
     finally:
         for process in processes.values():
-            process.stop()
+            process.close()
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
