@@ -232,6 +232,27 @@ def test_replace_path_with_a_splice_continues_on_the_new_path(s_bend):
     assert follower.arrangement.bending.max() <= LIMIT
 
 
+def test_a_copy_follows_a_new_path_without_disturbing_the_original(s_bend):
+    # The planner prepares a joined path on a copy while the original keeps stepping.
+    _, target = s_bend
+    original = PathFollower(paper_model(), target)
+    for _ in range(60):
+        original.step(STEP)
+    untouched = PathFollower(paper_model(), target)
+    for _ in range(60):
+        untouched.step(STEP)
+    fork = original.copy()
+    tip_arc = fork.arrangement.tip_arc_length
+    straight = TargetPath([target.point_at(tip_arc), target.point_at(tip_arc) + [0.5, 0, 0]])
+    fork.replace_path(target.splice(straight, tip_arc, tolerance=1e-3))
+    for _ in range(30):
+        fork.step(STEP)
+        original.step(STEP)
+        untouched.step(STEP)
+    np.testing.assert_array_equal(original.arrangement.points, untouched.arrangement.points)
+    assert not np.allclose(fork.arrangement.points, original.arrangement.points)
+
+
 def test_rejects_bad_arguments(s_bend):
     target = s_bend[1]
     with pytest.raises(ValueError):

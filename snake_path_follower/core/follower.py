@@ -37,6 +37,7 @@ What the paper leaves open, and how it is handled here:
 """
 
 from bisect import bisect_right
+import copy
 from dataclasses import dataclass, fields
 import math
 
@@ -606,6 +607,16 @@ class PathFollower:
         ref_axis = np.array([[-(total + 1.0), 0.0, 0.0]])
         self._reference_work = TargetPath(np.vstack([ref_axis, self.reference.points]))
         self._reference_offset = total + 1.0
+
+    def copy(self):
+        """
+        Return an independent follower in the same state, in O(1).
+
+        Cheap because a step replaces the follower's state objects (the solution, the
+        arrangement, the working path) instead of changing them in place: keep it so. The
+        planner prepares a new path on a copy while the original goes on stepping.
+        """
+        return copy.copy(self)
 
     def reset(self):
         """Put the straight body back at the start (base displacement 0)."""

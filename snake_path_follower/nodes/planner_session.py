@@ -16,7 +16,6 @@ States:
     error       a step failed unexpectedly; nothing is commanded (retract or reset)
 """
 
-import copy
 from dataclasses import dataclass, field, fields, replace
 import math
 import threading
@@ -346,9 +345,8 @@ class PlannerSession:
         return {
             'version': self._version, 'state': self._state, 'resume': self._resume_state,
             'path': self._path, 'tip': self._body[-1].copy(),
-            # A shallow copy is O(1): a step replaces the follower's state objects rather than
-            # changing them, and replace_path on the copy builds its own working path.
-            'follower': copy.copy(self._follower) if self._follower is not None else None,
+            # O(1), and replace_path on the copy builds its own working path.
+            'follower': self._follower.copy() if self._follower is not None else None,
             'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
         }
 
