@@ -279,19 +279,20 @@ def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(rig):
     thread.start()
     try:
         feed = rig.config.drives[-1]
-        wait_for(lambda: len(rig.recorder.of(feed.rpdo_cob_id, start + 0.5)) > 100, 5.0,
-                 what='1 s of feed targets after the start-up transient')
+        wait_for(lambda: len(rig.recorder.of(feed.rpdo_cob_id, start + 0.5)) > 200, 8.0,
+                 what='2 s of feed targets after the start-up transient')
     finally:
         done.set()
         thread.join()
-    frames = rig.recorder.of(feed.rpdo_cob_id, start + 0.5)[:100]
+    frames = rig.recorder.of(feed.rpdo_cob_id, start + 0.5)[:200]
     targets = [struct.unpack('<Hl', d)[1] for _, d in frames]
     steps = np.diff(targets)
-    # 200 counts per SYNC. A control cycle that runs late on a loaded machine (this is
-    # Python) sends the next target twice as far, then the interpolation settles again
-    # within a few cycles: allow that, but not a wrong rate or a jump.
+    # 200 counts per SYNC. A control cycle that runs late (this is Python: a busy machine,
+    # a garbage collection of the test process) repeats a target, the next one goes twice
+    # as far, and the interpolation settles within a few cycles; a stall of up to ~100 ms in
+    # these 2 s is allowed, a wrong rate or a jump is not.
     assert np.median(steps) == pytest.approx(200, abs=1), steps
-    assert np.mean(np.abs(steps - 200) <= 10) >= 0.8, steps
+    assert np.mean(np.abs(steps - 200) <= 10) >= 0.75, steps
     assert steps.min() >= 0 and steps.max() <= 2 * 200 + 10, steps
 
 
