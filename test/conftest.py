@@ -6,6 +6,7 @@ topics, so each pytest session picks a ROS_DOMAIN_ID from its process id (unless
 purpose) and keeps discovery on this host. Subprocesses started by tests inherit both.
 """
 
+import gc
 import os
 
 if 'SPF_KEEP_ROS_DOMAIN' not in os.environ:
@@ -27,3 +28,21 @@ def ros():
         yield harness
     finally:
         harness.shutdown()
+
+
+@pytest.fixture
+def settled_heap():
+    """
+    Keep this pytest process's own garbage out of a timing measurement.
+
+    By the time a timing test runs, the test process holds the garbage of a hundred tests,
+    and one full collection of it stops every thread for tens of milliseconds (measured:
+    about 60 ms), which a real node's process does not carry. Collect it now and freeze
+    what is left, as the nodes do at start-up (nodes/spin.py).
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()

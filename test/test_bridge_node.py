@@ -113,7 +113,7 @@ def sine(t):
     return q
 
 
-def test_measured_joint_states_follow_the_commands_every_50_ms(ros, bridges):
+def test_measured_joint_states_follow_the_commands_every_50_ms(settled_heap, ros, bridges):
     states = ros.record(JointState, 'joint_states')
     # This test is about tracking: stale timeouts with room for a busy 2-core test machine
     # (the mock runs in this process); the fault tests below use the defaults.

@@ -142,7 +142,7 @@ def test_start_up_configures_every_node_by_sdo_then_starts_them(rig):
             ol.HEARTBEAT_BASE + n, since=start_time)), 1.0, what=f'heartbeat of {node_id}')
 
 
-def test_sync_rate_and_pdo_layout(rig):
+def test_sync_rate_and_pdo_layout(settled_heap, rig):
     wait_for(lambda: len(rig.recorder.of(ol.SYNC_COB_ID)) > 60, 3.0, what='60 SYNCs')
     syncs = rig.recorder.of(ol.SYNC_COB_ID)
     assert all(data == b'' for _, data in syncs)
@@ -261,7 +261,7 @@ def test_setpoints_go_out_as_target_positions(rig):
     assert np.all(np.abs(snapshot.joint_positions[1:]) < 2e-3)
 
 
-def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(rig):
+def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(settled_heap, rig):
     """Continuity on the bus: 20 mm/s of feed = 200 counts per 10 ms SYNC, every SYNC."""
     rig.master.enable(True)
     wait_for(rig.enabled, 2.0, what='enabled')

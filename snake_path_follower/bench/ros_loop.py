@@ -18,6 +18,7 @@ The nodes are started as `ros2 run` would (installed executables), or, where the
 not installed, as `python -m snake_path_follower.nodes.<name>` from this checkout.
 """
 
+import gc
 import math
 import os
 import threading
@@ -188,6 +189,10 @@ def _measure_nodes(duration_s, latency_trials):
     from snake_path_follower.nodes.path_publisher import path_message
     from snake_path_follower.nodes.qos import LATCHED_PATH
 
+    # This process has just run the core and SQP benchmarks: collect their garbage and freeze
+    # the rest, or a full collection (tens of ms) would show up as the nodes' jitter.
+    gc.collect()
+    gc.freeze()
     processes = {}
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -6,6 +6,8 @@ be opened, a path file that cannot be read) logs why and the process exits 1; Ct
 external shutdown end it cleanly with 0.
 """
 
+import gc
+
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -30,6 +32,11 @@ def run_node(make_node, name, args=None, *, start_errors=None, threads=4):
     node = None
     try:
         node = make_node()
+        # What start-up allocated (modules, message types, configuration) lives as long as
+        # the process: keep it out of later garbage collections, whose full passes would
+        # otherwise stop the timers and the CAN thread for tens of milliseconds.
+        gc.collect()
+        gc.freeze()
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         executor.spin()
