@@ -285,15 +285,19 @@ def test_a_constant_velocity_command_gives_equal_target_steps_per_sync(settled_h
         done.set()
         thread.join()
     frames = rig.recorder.of(feed.rpdo_cob_id, start + 0.5)[:200]
-    targets = [struct.unpack('<Hl', d)[1] for _, d in frames]
+    times = np.array([t for t, _ in frames])
+    targets = np.array([struct.unpack('<Hl', d)[1] for _, d in frames], dtype=float)
     steps = np.diff(targets)
-    # 200 counts per SYNC. A control cycle that runs late (this is Python: a busy machine,
-    # a garbage collection of the test process) repeats a target, the next one goes twice
-    # as far, and the interpolation settles within a few cycles; a stall of up to ~100 ms in
-    # these 2 s is allowed, a wrong rate or a jump is not.
+    # 200 counts per SYNC, every SYNC.
     assert np.median(steps) == pytest.approx(200, abs=1), steps
-    assert np.mean(np.abs(steps - 200) <= 10) >= 0.75, steps
-    assert steps.min() >= 0 and steps.max() <= 2 * 200 + 10, steps
+    # And in time: every target lies on the 20 000 counts/s ramp. A control cycle that ran
+    # late (this is Python on a shared machine) sends the target of the cycle it is in,
+    # never one that runs ahead of the trajectory or falls back on it.
+    slope, offset = np.polyfit(times, targets, 1)
+    assert slope == pytest.approx(20000, rel=0.01)
+    residual = targets - (slope * times + offset)
+    assert np.percentile(np.abs(residual), 95) <= 100, residual  # 5 ms of send lateness
+    assert steps.min() >= 0, steps
 
 
 def test_cable_elasticity_of_the_mock_shows_in_the_encoders():
