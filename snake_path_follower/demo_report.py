@@ -211,6 +211,11 @@ def plot_envelope(filename, ideal_points, bodies, measured_bodies=(), title=''):
     else:
         axes.set_zlim(low[2], high[2])
         axes.set_box_aspect(high - low)  # equal scale on the three axes
+        from matplotlib.ticker import MaxNLocator
+        extent = high - low
+        for axis, size in zip((axes.xaxis, axes.yaxis, axes.zaxis), extent):
+            # A thin axis of an equal-scale box gets few ticks, or its labels overlap.
+            axis.set_major_locator(MaxNLocator(max(2, int(8 * size / extent.max()))))
         axes.set_zlabel('z (mm)')
     axes.set_title(title or 'Body envelope over the path')
     legend = axes.legend(loc='best')
