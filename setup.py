@@ -14,7 +14,6 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml'))),
-        ('share/' + PACKAGE + '/paths', sorted(glob('paths/*'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
