@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from snake_path_follower.core import forward_kinematics, TargetPath
+from snake_path_follower.core.kinematics import bending_of
 
 
 @dataclass
@@ -125,7 +126,7 @@ def ideal_with_feed_axis(points, body_length):
 
 def max_bending(pitch, yaw):
     """Largest bending angle (rad) over all samples and joints."""
-    bending = np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+    bending = bending_of(pitch, yaw)
     bending = bending[np.isfinite(bending)]  # joints without a reading yet are NaN
     return float(np.max(bending)) if bending.size else 0.0
 

@@ -22,9 +22,10 @@ import numpy as np
 import pytest
 
 from ros_support import wait_for
+from snake_path_follower.core.kinematics import bending_of as bending
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
 from snake_path_follower.hardware.joint_loop import JointLoop
-from snake_path_follower.hardware.setpoints import bending, SetpointGenerator
+from snake_path_follower.hardware.setpoints import SetpointGenerator
 from test_can_protocol import Rig
 
 # A pose with every joint bent in pitch and yaw (max bend 0.32 rad, within the 30 deg cone).

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
+from snake_path_follower.core.kinematics import bending_of as bending
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
-from snake_path_follower.hardware.setpoints import (bending, CommandError, parse_command,
-                                                    SetpointGenerator)
+from snake_path_follower.hardware.setpoints import CommandError, parse_command, SetpointGenerator
 
 NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
 

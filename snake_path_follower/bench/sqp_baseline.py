@@ -32,7 +32,7 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
-from snake_path_follower.core.kinematics import joint_rotation
+from snake_path_follower.core.kinematics import clamp_to_cone, joint_rotation
 
 # Objective in dm^2: SLSQP starts from an identity Hessian, so its first step is the gradient
 # itself; in dm^2 that step is a sane fraction of a radian for centimetre deviations (in mm^2 it
@@ -211,22 +211,7 @@ class SqpFollower:
 
     def _onto_cone(self, angles):
         """Scale joints whose bending exceeds the limit back onto it (same bending direction)."""
-        n = self.n
-        pitch, yaw = angles[:n].copy(), angles[n:].copy()
-        bending = np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
-        over = bending > self.joint_limit
-        for j in np.flatnonzero(over):
-            # Bisect the common scale of (pitch, yaw) that puts the bending on the limit.
-            low, high = 0.0, 1.0
-            for _ in range(60):
-                mid = 0.5 * (low + high)
-                if math.acos(math.cos(pitch[j] * mid) * math.cos(yaw[j] * mid)) \
-                        > self.joint_limit[j]:
-                    high = mid
-                else:
-                    low = mid
-            pitch[j] *= low
-            yaw[j] *= low
+        pitch, yaw, _ = clamp_to_cone(angles[:self.n], angles[self.n:], self.joint_limit)
         return np.concatenate([pitch, yaw])
 
 

@@ -143,3 +143,32 @@ def bending_angles(points):
     cross = np.linalg.norm(np.cross(previous, links), axis=1)
     dot = np.einsum('ij,ij->i', previous, links)
     return np.arctan2(cross, dot)
+
+
+def bending_of(pitch, yaw):
+    """Return the bending angle arccos(cos(pitch) cos(yaw)) of universal joints (rad)."""
+    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+
+
+def clamp_to_cone(pitch, yaw, limits):
+    """
+    Scale each joint's (pitch, yaw) towards zero until its bending is within its cone limit.
+
+    Returns (pitch, yaw, clamped) where clamped is a bool array of the joints changed. The
+    direction of bending is kept; a bisection on the common scale keeps the result inside the
+    cone (the planner's output guard, the bridge's command clamp and the SQP baseline share it).
+    """
+    pitch = np.array(pitch, dtype=float)
+    yaw = np.array(yaw, dtype=float)
+    limits = np.broadcast_to(np.asarray(limits, dtype=float), pitch.shape)
+    over = bending_of(pitch, yaw) > limits
+    if over.any():
+        p, y, limit = pitch[over], yaw[over], limits[over]
+        low, high = np.zeros(len(p)), np.ones(len(p))
+        for _ in range(60):
+            mid = 0.5 * (low + high)
+            inside = bending_of(mid * p, mid * y) <= limit
+            low = np.where(inside, mid, low)
+            high = np.where(inside, high, mid)
+        pitch[over], yaw[over] = low * p, low * y
+    return pitch, yaw, over

@@ -35,9 +35,7 @@ import bisect
 
 import numpy as np
 
-
-def _bending(pitch, yaw):
-    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
+from snake_path_follower.core.kinematics import bending_of
 
 
 class JointLoop:
@@ -148,19 +146,19 @@ class JointLoop:
         correction = self.correction.copy()
         target = nominal + correction
         pitch, yaw = target[0::2], target[1::2]
-        over = np.flatnonzero(_bending(pitch, yaw) > limits + 1e-12)
+        over = np.flatnonzero(bending_of(pitch, yaw) > limits + 1e-12)
         if over.size:
             self.limited += 1
         for j in over:
             p, c = nominal[2 * j:2 * j + 2], correction[2 * j:2 * j + 2]
-            base = _bending(p[0], p[1])
+            base = bending_of(p[0], p[1])
             if base > limits[j]:
-                fraction = 1.0 if _bending(*(p + c)) <= base else 0.0
+                fraction = 1.0 if bending_of(*(p + c)) <= base else 0.0
             else:
                 low, high = 0.0, 1.0
                 for _ in range(30):
                     mid = 0.5 * (low + high)
-                    if _bending(*(p + mid * c)) <= limits[j]:
+                    if bending_of(*(p + mid * c)) <= limits[j]:
                         low = mid
                     else:
                         high = mid

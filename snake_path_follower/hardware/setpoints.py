@@ -36,6 +36,7 @@ import time
 
 import numpy as np
 
+from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
 from snake_path_follower.hardware.joint_loop import JointLoop
 
 CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'feed_speed')
@@ -75,29 +76,6 @@ def parse_command(names, positions, velocities, expected_names):
         raise CommandError('positions and velocities must be finite (NaN or inf given)')
     order = [names.index(name) for name in expected_names]
     return position[order], (velocity[order] if velocity is not None else None)
-
-
-def bending(pitch, yaw):
-    """Bending angle(s) of universal joints: arccos(cos pitch cos yaw)."""
-    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
-
-
-def clamp_to_cone(pitch, yaw, limits):
-    """Scale (pitch_i, yaw_i) of every joint beyond its cone limit back onto it; mask of clamps."""
-    pitch = np.array(pitch, dtype=float)
-    yaw = np.array(yaw, dtype=float)
-    over = bending(pitch, yaw) > limits
-    for j in np.flatnonzero(over):
-        low, high = 0.0, 1.0
-        for _ in range(40):
-            mid = 0.5 * (low + high)
-            if bending(mid * pitch[j], mid * yaw[j]) <= limits[j]:
-                low = mid
-            else:
-                high = mid
-        pitch[j] *= low
-        yaw[j] *= low
-    return pitch, yaw, over
 
 
 class HermiteSegment:
@@ -421,7 +399,7 @@ class SetpointGenerator:
     def _feasible(self, position):
         """(length changes, None) if `position` is within every limit, else (None, reason)."""
         pitch, yaw = position[0::2], position[1::2]
-        if np.any(bending(pitch, yaw) > self.limits + 1e-12):
+        if np.any(bending_of(pitch, yaw) > self.limits + 1e-12):
             return None, 'joint_limit'
         lengths = self.model.length_changes(pitch, yaw)
         if np.any(lengths < self.cable_travel[0]) or np.any(lengths > self.cable_travel[1]):

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
+from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
 
 IDLE = 'idle'
 FOLLOWING = 'following'
@@ -184,33 +185,6 @@ class Stats:
     last_rejected_at: float = field(default=-math.inf)
     last_accepted_at: float = field(default=-math.inf)
     error: str = ''
-
-
-def bending_of(pitch, yaw):
-    """Bending angle of each universal joint: arccos(cos(pitch) cos(yaw)) (rad)."""
-    return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
-
-
-def clamp_to_cone(pitch, yaw, limit):
-    """
-    Scale each (pitch, yaw) pair towards zero until its bending is within `limit`.
-
-    Returns (pitch, yaw, clamped) where clamped is a bool array of the joints changed. The
-    direction of bending is kept; bisection on the scale keeps the result inside the cone.
-    """
-    pitch = np.array(pitch, dtype=float)
-    yaw = np.array(yaw, dtype=float)
-    over = bending_of(pitch, yaw) > limit
-    if over.any():
-        p, y = pitch[over], yaw[over]
-        low, high = np.zeros(len(p)), np.ones(len(p))
-        for _ in range(60):
-            mid = 0.5 * (low + high)
-            inside = bending_of(mid * p, mid * y) <= limit
-            low = np.where(inside, mid, low)
-            high = np.where(inside, high, mid)
-        pitch[over], yaw[over] = low * p, low * y
-    return pitch, yaw, over
 
 
 class PlannerSession:
