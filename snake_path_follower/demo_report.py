@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from snake_path_follower.core import forward_kinematics, TargetPath
-from snake_path_follower.core.kinematics import bending_of
+from snake_path_follower.core.kinematics import bending_of, joint_names
 
 
 @dataclass
@@ -45,8 +45,8 @@ class Series:
 def split_joint_angles(names, positions):
     """Return (pitch, yaw) arrays (k, n) from columns named joint_<i>_pitch / joint_<i>_yaw."""
     count = sum(1 for name in names if name.endswith('_pitch'))
-    pitch_cols = [names.index(f'joint_{i}_pitch') for i in range(1, count + 1)]
-    yaw_cols = [names.index(f'joint_{i}_yaw') for i in range(1, count + 1)]
+    columns = [names.index(name) for name in joint_names(count)]
+    pitch_cols, yaw_cols = columns[0::2], columns[1::2]
     return positions[:, pitch_cols], positions[:, yaw_cols]
 
 

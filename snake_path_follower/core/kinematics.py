@@ -172,3 +172,15 @@ def clamp_to_cone(pitch, yaw, limits):
             high = np.where(inside, high, mid)
         pitch[over], yaw[over] = low * p, low * y
     return pitch, yaw, over
+
+
+def joint_names(n_sections):
+    """
+    Return the names of the 2 n joint axes in command order: joint_1_pitch, joint_1_yaw, ...
+
+    The names the planner commands and the bridge measures (sensor_msgs/JointState).
+    """
+    names = []
+    for i in range(1, n_sections + 1):
+        names += [f'joint_{i}_pitch', f'joint_{i}_yaw']
+    return names

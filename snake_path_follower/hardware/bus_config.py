@@ -19,6 +19,7 @@ from typing import List
 
 import numpy as np
 
+from snake_path_follower.core.kinematics import joint_names
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.cable_model import (
     CableModel, DriveLimits, FeedScaling, ServoScaling)
@@ -134,8 +135,7 @@ class BusConfig:
     @property
     def joint_names(self):
         """Names in the planner's order: joint_1_pitch, joint_1_yaw, joint_2_pitch, ..."""
-        return [f'joint_{i + 1}_{axis}' for i in range(self.n_sections)
-                for axis in ('pitch', 'yaw')]
+        return joint_names(self.n_sections)
 
     @property
     def joint_limits(self):

@@ -8,6 +8,7 @@ angles become sensor_msgs/JointState commands with the names of the ROS interfac
 
 import numpy as np
 from sensor_msgs.msg import JointState
+from snake_path_follower.core.kinematics import joint_names  # noqa: F401 (re-exported)
 
 FEED_JOINT = 'feed'
 
@@ -57,14 +58,6 @@ def path_message_points(msg, frame_id):
             f'path has {int(bad.sum())} pose(s) with NaN or infinite positions '
             f'(first at index {int(np.argmax(bad))})')
     return points
-
-
-def joint_names(n_sections):
-    """Names of the 2 n revolute joints in command order: pitch_1, yaw_1, pitch_2, ..."""
-    names = []
-    for i in range(1, n_sections + 1):
-        names += [f'joint_{i}_pitch', f'joint_{i}_yaw']
-    return names
 
 
 def interleave(pitch, yaw):
