@@ -1,8 +1,9 @@
 """
 The main job: the real planner and hardware bridge (mock CAN) follow a path, with plots.
 
-Starts `planner`, `hardware_bridge` (config/mock.yaml) and `path_publisher` as separate
-processes from the installed executables with their installed YAML files, records what comes
+Starts `planner`, `hardware_bridge` (config/robot.yaml, the bridge with the overlay
+config/mock.yaml) and `path_publisher` as separate processes from the installed executables
+with their installed YAML files (the planner's journal in the output folder), records what comes
 back over the topics, shows progress, stops every process it started, prints a summary and
 writes plots and summary.json. Exit status 0 only when the planner reached done within limits.
 
@@ -27,7 +28,7 @@ from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.node_processes import installed_config, NodeProcess
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
-import yaml
+from snake_path_follower.robot_description import from_params_files, params_file_values
 
 PAPER_STEP_PERIOD = 0.2  # s, one step every 0.2 s as in the paper's experiments
 FINAL_STATES = ('done', 'error')
@@ -135,12 +136,16 @@ def resolve_path(args):
     return points, label, parameters
 
 
+def robot_files():
+    """Return the installed robot YAML, and the mock overlay the bridge gets on top."""
+    return [installed_config('robot.yaml')], [installed_config('mock.yaml')]
+
+
 def planner_geometry():
-    """Link lengths and joint limit from the installed planner.yaml (what the planner uses)."""
-    with open(installed_config('planner.yaml')) as stream:
-        parameters = yaml.safe_load(stream)['planner']['ros__parameters']
-    lengths = parameters['link_lengths']
-    return [float(length) for length in lengths], float(parameters['joint_limit'])
+    """Link lengths and joint limits from the installed robot.yaml (what both nodes use)."""
+    robot, _ = robot_files()
+    description = from_params_files(robot, 'planner')
+    return list(description.link_lengths), np.array(description.joint_limits)
 
 
 def sped_up_robot(speedup):
@@ -150,14 +155,17 @@ def sped_up_robot(speedup):
     Speeding the planner up alone would ask the simulated drives for more than their speed
     limits allow, and the demo would show the clamping instead of the path following. The
     simulated robot's time runs faster too: speed limits up, drive lag down, by the same factor.
+    The speed limits are part of the robot description, so the planner gets them too (it
+    compares the bridge's description with its own): returns (robot, bridge-only) overrides.
     """
     if speedup == 1.0:
-        return {}
-    with open(installed_config('mock.yaml')) as stream:
-        parameters = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
+        return {}, {}
+    robot, mock = robot_files()
+    parameters = params_file_values(robot + mock, 'hardware_bridge')
     return {
-        'max_cable_speed': parameters['max_cable_speed'] * speedup,
-        'max_feed_speed': parameters['max_feed_speed'] * speedup,
+        'robot.max_cable_speed': parameters['robot.max_cable_speed'] * speedup,
+        'robot.max_feed_speed': parameters['robot.max_feed_speed'] * speedup,
+    }, {
         'mock_lag': parameters['mock_lag'] / speedup,
         'step_period': parameters['step_period'] / speedup,
     }
@@ -187,11 +195,18 @@ def run(args):
     processes = []
     reached_done = came_up = False
     motion_start = start
+    robot, mock = robot_files()
+    robot_overrides, bridge_overrides = sped_up_robot(args.speedup)
+    # The journal of this run beside its output, not under ROS home: the next demo starts
+    # a fresh simulated robot at home, which the last run's journal would not match.
+    journal = os.path.join(os.path.abspath(args.output), 'planner_journal.json')
+    if os.path.exists(journal):
+        os.unlink(journal)
     try:
-        processes.append(NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
-                                     sped_up_robot(args.speedup)))
-        processes.append(NodeProcess('planner', [installed_config('planner.yaml')],
-                                     {'step_period': step_period}))
+        processes.append(NodeProcess('hardware_bridge', robot + mock,
+                                     {**robot_overrides, **bridge_overrides}))
+        processes.append(NodeProcess('planner', robot, {
+            **robot_overrides, 'step_period': step_period, 'journal_path': journal}))
         # The path goes out only once both nodes are up and this recorder hears them, so
         # that the first step is recorded and the bridge executes it.
         came_up = wait_until_ready(recorder, node, processes, timeout=60.0)

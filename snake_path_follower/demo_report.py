@@ -68,8 +68,13 @@ def deviation_from(path, bodies, samples_per_link=8):
 
 
 def summarise(commands, feed_commands, measured, compute_ms, ideal_points, link_lengths,
-              joint_limit, reached_done, wall_time):
-    """Return the demo's figures as a JSON-ready dict (angles in deg, lengths in mm)."""
+              joint_limits, reached_done, wall_time):
+    """
+    Return the demo's figures as a JSON-ready dict (angles in deg, lengths in mm).
+
+    joint_limits: one cone limit per joint (rad), or one for all.
+    """
+    joint_limits = np.asarray(joint_limits, dtype=float)
     ideal = TargetPath(ideal_with_feed_axis(ideal_points, sum(link_lengths)))
     c_time, c_pos, c_vel = commands.arrays()
     f_time, f_pos, _ = feed_commands.arrays()
@@ -83,7 +88,7 @@ def summarise(commands, feed_commands, measured, compute_ms, ideal_points, link_
         'reached_done': bool(reached_done),
         'steps': int(steps),
         'wall_time_s': round(float(wall_time), 3),
-        'joint_limit_deg': round(float(np.degrees(joint_limit)), 4),
+        'joint_limit_deg': round(float(np.degrees(np.max(joint_limits))), 4),
         'max_commanded_bending_deg': round(float(np.degrees(commanded_bend)), 4),
         'tip_deviation_mm': round(tip_dev * 1e3, 4),
         'body_deviation_mm': round(body_dev * 1e3, 3),
@@ -111,8 +116,8 @@ def summarise(commands, feed_commands, measured, compute_ms, ideal_points, link_
         })
     limit_margin = np.radians(1e-6)
     summary['within_limits'] = bool(
-        commanded_bend <= joint_limit + limit_margin
-        and np.radians(summary.get('max_measured_bending_deg', 0.0)) <= joint_limit + 1e-3)
+        _within(c_pitch, c_yaw, joint_limits, limit_margin)
+        and (not np.any(moving) or _within(m_pitch, m_yaw, joint_limits, 1e-3)))
     summary['ok'] = bool(summary['reached_done'] and summary['within_limits'] and steps > 0)
     return summary
 
@@ -122,6 +127,12 @@ def ideal_with_feed_axis(points, body_length):
     points = np.asarray(points, dtype=float)
     behind = np.array([[-body_length - 1.0, 0.0, 0.0]])
     return np.vstack([behind, points]) if np.linalg.norm(points[0]) < 1e-9 else points
+
+
+def _within(pitch, yaw, limits, margin):
+    """Tell whether every sample of every joint bends within its own limit (+ margin)."""
+    bending = np.nan_to_num(bending_of(pitch, yaw))  # joints without a reading yet are NaN
+    return bool(np.all(bending <= limits + margin))
 
 
 def max_bending(pitch, yaw):

@@ -3,16 +3,20 @@ Shared test set-up: every test run gets a ROS domain of its own.
 
 Parallel runs on one machine (two developers, CI beside a demo) must not hear each other's
 topics, so each pytest session picks a ROS_DOMAIN_ID from its process id (unless one is set on
-purpose) and keeps discovery on this host. Subprocesses started by tests inherit both.
+purpose) and keeps discovery on this host, and a ROS_HOME of its own (the planner's journal
+lives there). Subprocesses started by tests inherit them.
 """
 
 import gc
 import os
+import tempfile
 
 if 'SPF_KEEP_ROS_DOMAIN' not in os.environ:
     # 1..100: inside the range every RMW accepts, away from the common default 0.
     os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# The planner keeps its journal under ROS home: tests never touch the user's (~/.ros).
+os.environ['ROS_HOME'] = tempfile.mkdtemp(prefix='spf_test_ros_home_')
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 import pytest  # noqa: E402 - the environment above must be set before rclpy is imported

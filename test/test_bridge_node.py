@@ -27,6 +27,8 @@ from snake_path_follower.nodes.hardware_bridge import HardwareBridge
 from std_srvs.srv import SetBool, Trigger
 
 NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
+# The robot's YAML with the mock overlay, as the README starts the bridge in mock mode.
+MOCK = [installed_config('robot.yaml'), installed_config('mock.yaml')]
 _channels = itertools.count()
 
 
@@ -234,9 +236,9 @@ def test_command_timeout_holds_and_services(ros, bridges):
     publisher = ros.publisher(JointState, 'joint_commands')
     ros.wait_for_subscribers(publisher)
     q = np.zeros(12)
-    q[2] = 0.05
+    q[2] = 0.02  # within zero_tolerance (0.035 rad): a small offset ~/zero may take out
     publisher.publish(joint_command(ros, q, np.zeros(12)))
-    wait_for(lambda: abs(bridge.generator.position[2] - 0.05) < 1e-6, 2.0, what='command done')
+    wait_for(lambda: abs(bridge.generator.position[2] - 0.02) < 1e-6, 2.0, what='command done')
     wait_for(lambda: bridge.master.snapshot().hold_reason == 'no command: holding', 1.0,
              what='hold after command_timeout')
     response = ros.call(Trigger, '/hardware_bridge/quick_stop')
@@ -247,7 +249,7 @@ def test_command_timeout_holds_and_services(ros, bridges):
         status(diagnostics, 'hardware_bridge: drive feed')), 2.0, what='drive state reported')
     response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
     assert response.success, response.message
-    # zero at the current pose: it becomes the straight pose (joint 2 pitch was 0.05 rad)
+    # zero at the current pose: it becomes the straight pose (joint 2 pitch was 0.02 rad)
     response = ros.call(Trigger, '/hardware_bridge/zero')
     assert response.success, response.message
     wait_for(lambda: np.max(np.abs(bridge.master.snapshot().joint_positions)) <= 1 / 2607.6,
@@ -260,7 +262,7 @@ def test_command_timeout_holds_and_services(ros, bridges):
 def test_installed_executable_with_installed_mock_yaml(ros):
     states = ros.record(JointState, 'joint_states')
     diagnostics = ros.record(DiagnosticArray, 'diagnostics')
-    with NodeProcess('hardware_bridge', [installed_config('mock.yaml')]) as process:
+    with NodeProcess('hardware_bridge', MOCK) as process:
         wait_for(lambda: (lambda s: s is not None and s.level != DiagnosticStatus.ERROR
                           and values(s)['motion_allowed'] == 'true')(
             status(diagnostics, 'hardware_bridge: bridge')), 20.0,
@@ -295,15 +297,14 @@ def _socketcan_available():
 
 @pytest.mark.skipif(_socketcan_available(), reason='this machine has SocketCAN: can0 may exist')
 def test_robot_config_without_socketcan_exits_with_the_reason():
-    with NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml')]) as process:
+    with NodeProcess('hardware_bridge', [installed_config('robot.yaml')]) as process:
         wait_for(lambda: not process.alive(), 20.0, what='exit without SocketCAN')
         assert process.process.returncode == 1
         assert "cannot open socketcan channel 'can0'" in process.output()
 
 
 def test_invalid_parameters_exit_with_the_reason():
-    with NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
-                     {'control_period': 0.0123456}) as process:
+    with NodeProcess('hardware_bridge', MOCK, {'control_period': 0.0123456}) as process:
         wait_for(lambda: not process.alive(), 20.0, what='exit on invalid parameters')
         assert process.process.returncode == 1
         assert 'invalid parameters: control_period' in process.output()

@@ -107,7 +107,7 @@ def check_limits(gen, log):
     steps = np.abs(np.diff(lengths, axis=0))
     assert steps.max() <= config.max_cable_speed * config.control_period * (1 + 1e-9)
     targets = np.array([row[2] for row in log])
-    assert np.all(bending(targets[:, 0::2], targets[:, 1::2]) <= config.joint_limit + 1e-9)
+    assert np.all(bending(targets[:, 0::2], targets[:, 1::2]) <= config.joint_limits + 1e-9)
     counts = np.array([row[5] for row in log])
     limits = config.drive_limits()
     assert np.all(counts >= limits.min_counts) and np.all(counts <= limits.max_counts)
@@ -135,7 +135,7 @@ def test_closed_loop_removes_the_stretch_error_within_its_bound():
 
 def test_the_correction_never_bends_a_joint_beyond_its_limit():
     command = POSE.copy()
-    limit = BusConfig.from_dict({}).joint_limit
+    limit = BusConfig.from_dict({}).joint_limits[0]
     command[0], command[1] = limit * math.cos(0.3), limit * math.sin(0.3)  # on the cone
     gen, plant, log = simulate(command, 3.0, closed_loop=True)
     check_limits(gen, log)

@@ -103,7 +103,8 @@ def test_cable_speed_and_travel_limits_shorten_the_steps():
 
 
 def test_feed_travel_and_speed_are_clamped():
-    gen = generator(max_feed_speed=0.02, feed_travel=[0.0, 0.01])
+    # feed_stroke within the travel: the description's rule (the planner's range fits).
+    gen = generator(max_feed_speed=0.02, feed_travel=[0.0, 0.01], feed_stroke=0.01)
     gen.command_feed(0.5, 0.0, now=0.0)
     _, _, _, feed, counts = run(gen, 0.0, 1.0)
     assert np.max(np.diff(feed)) <= 0.02 * 0.01 + 1e-12

@@ -9,7 +9,6 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 import numpy as np
 import pytest
-from rcl_interfaces.msg import ParameterType
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from ros_support import LATCHED_PATH, wait_for
@@ -18,7 +17,8 @@ from snake_path_follower.core import PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names
 from snake_path_follower.nodes.planner import Planner
-from snake_path_follower.nodes.planner_session import ConfigError, PlannerConfig
+from snake_path_follower.nodes.planner_session import PlannerConfig
+from snake_path_follower.robot_description import DescriptionError
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -54,6 +54,8 @@ class Rig:
 
     def __init__(self, ros, **parameters):
         parameters.setdefault('step_period', STEP_PERIOD)
+        # No bridge here: the planner trusts its own state (test_planner_robot.py has one).
+        parameters.setdefault('require_robot', False)
         self.ros = ros
         self.ns = ns = f'/rig_{uuid.uuid4().hex[:8]}'
         self.node = ros.add_node(Planner(
@@ -300,7 +302,7 @@ def test_too_tight_path_followed_within_limits_with_the_shortfall_reported(ros):
 
 
 def test_path_longer_than_the_reach_stops_at_the_feed_stroke(ros):
-    rig = Rig(ros, feed_stroke=0.1)
+    rig = Rig(ros, **{'robot.feed_stroke': 0.1})
     rig.publish(np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]))
     status = rig.wait_state('done')
     assert status['stop_reason'] == 'feed stroke'
@@ -349,40 +351,55 @@ def test_parameters_refused_with_a_reason(ros):
     rig = Rig(ros)
     node = rig.node
     refused = [
-        Parameter('link_lengths', value=[0.185, 0.0]),
         Parameter('interpolation', value='cubic'),
         Parameter('frame_id', value=''),
-        Parameter('feed_stroke', value=5.0),
         Parameter('feed_step', value=0.2),
+        # The robot description is read-only: one truth, shared with the bridge.
+        Parameter('robot.link_lengths', value=[0.2] * 4),
+        Parameter('robot.joint_limits', value=[0.4]),
     ]
     for parameter in refused:
         result = node.set_parameters([parameter])[0]
         assert not result.successful and result.reason, parameter.name
-    result = node.set_parameters([Parameter('joint_limit', value=-1.0)])[0]
+    result = node.set_parameters([Parameter('step_period', value=0.0)])[0]
     assert not result.successful  # outside the descriptor's range
     assert node.get_parameter('interpolation').value == 'triangle'
-    assert node.describe_parameter('joint_limit').floating_point_range[0].to_value == \
-        pytest.approx(math.pi / 2)
-    assert node.describe_parameter('link_lengths').type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    assert node.describe_parameter('step_period').floating_point_range[0].to_value == 10.0
+    assert node.describe_parameter('robot.link_lengths').read_only
     # Geometry cannot change while moving; the step period can.
     rig.publish(s_bend_points())
     rig.wait_state('following')
-    result = node.set_parameters([Parameter('joint_limit', value=0.4)])[0]
+    result = node.set_parameters([Parameter('sampling_interval', value=0.004)])[0]
     assert not result.successful and 'cannot change while' in result.reason
     assert node.set_parameters([Parameter('step_period', value=0.005)])[0].successful
     rig.wait_state('done')
     assert rig.call('retract').success
     rig.wait_state('idle')
-    assert node.set_parameters([Parameter('link_lengths', value=[0.2] * 4)])[0].successful
-    rig.publish(np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0]]))
+    assert node.set_parameters([Parameter('sampling_interval', value=0.004)])[0].successful
+
+
+def test_per_joint_limits_reach_the_commands(ros):
+    # Joint 3 may bend 10 deg only, the others 30: the planner takes one limit per joint.
+    limits = [math.radians(30.0)] * 6
+    limits[2] = math.radians(10.0)
+    rig = Rig(ros, **{'robot.joint_limits': limits})
+    assert rig.node.session.config.joint_limits == pytest.approx(tuple(limits))
+    rig.publish(s_bend_points())
     rig.wait_state('done')
-    assert rig.joints.last().name == joint_names(4)
+    positions, _, _, _ = rig.commands()
+    bend = bending(positions)
+    assert np.all(bend <= np.array(limits) + 1e-9)
+    assert bend[:, 2].max() == pytest.approx(math.radians(10.0), abs=1e-3)
+    assert bend[:, [0, 1, 3, 4, 5]].max() > math.radians(20.0)
 
 
 def test_invalid_start_parameters_refused(ros):
-    with pytest.raises(ConfigError, match='feed_stroke'):
+    with pytest.raises(DescriptionError, match='feed_stroke'):
         Planner(context=ros.context,
-                parameter_overrides=[Parameter('feed_stroke', value=3.0)])
+                parameter_overrides=[Parameter('robot.feed_stroke', value=3.0)])
+    with pytest.raises(DescriptionError, match='joint_limits'):
+        Planner(context=ros.context,
+                parameter_overrides=[Parameter('robot.joint_limits', value=[1.6])])
     with pytest.raises(InvalidParameterValueException):
         Planner(context=ros.context,
                 parameter_overrides=[Parameter('step_period', value=0.0)])

@@ -28,14 +28,19 @@ def planner_status(recording, name='planner: planner'):
 
 
 def test_installed_config_holds_every_parameter_with_the_paper_defaults():
-    with open(installed_config('planner.yaml')) as stream:
-        parameters = yaml.safe_load(stream)['planner']['ros__parameters']
+    with open(installed_config('robot.yaml')) as stream:
+        document = yaml.safe_load(stream)
+    parameters = document['planner']['ros__parameters']
+    robot = document['/**']['ros__parameters']['robot']
     assert parameters['step_period'] == 0.2
-    assert parameters['link_lengths'] == [0.185] * 6
-    assert parameters['joint_limit'] == math.radians(30.0)
+    assert robot['link_lengths'] == [0.185] * 6
+    assert robot['joint_limits'] == [math.radians(30.0)]
+    assert robot['feed_stroke'] == 0.0
     assert parameters['frame_id'] == 'snake_base'
     assert {'iteration_tolerance', 'interpolation', 'use_joint_limits', 'sampling_interval',
-            'feed_step', 'feed_stroke', 'path_tolerance'} <= set(parameters)
+            'feed_step', 'path_tolerance', 'require_robot', 'joint_tolerance',
+            'feed_tolerance', 'joint_states_timeout', 'journal_path'} <= set(parameters)
+    assert parameters['require_robot'] is True
 
 
 def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
@@ -43,8 +48,9 @@ def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
     feed = ros.record(JointState, 'feed_command', DEEP)
     diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
     paths = ros.publisher(Path, 'path', LATCHED_PATH)
-    with NodeProcess('planner', params_files=[installed_config('planner.yaml')],
-                     parameters={'step_period': 0.01}) as planner:
+    # No bridge in this test: open loop (test_planner_robot.py runs it with one).
+    with NodeProcess('planner', params_files=[installed_config('robot.yaml')],
+                     parameters={'step_period': 0.01, 'require_robot': False}) as planner:
         wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
                  what='planner up and idle')
         assert 'step 5.00 mm every 0.010 s' in planner.output()
@@ -77,7 +83,7 @@ def test_names_are_relative_so_they_can_be_remapped(ros):
     diagnostics = ros.record(DiagnosticArray, '/snake/diagnostics')
     with NodeProcess('planner', args=['--ros-args', '-r', '__ns:=/snake', '-r',
                                       '__node:=front'],
-                     parameters={'step_period': 0.01}):
+                     parameters={'step_period': 0.01, 'require_robot': False}):
         wait_for(lambda: planner_status(diagnostics, 'front: planner'), DEADLINE,
                  what='diagnostics of /snake/front')
         response = ros.call(Trigger, '/snake/front/pause')
@@ -87,7 +93,7 @@ def test_names_are_relative_so_they_can_be_remapped(ros):
 def test_invalid_parameters_file_stops_at_start_with_the_reason():
     with tempfile.NamedTemporaryFile('w', suffix='.yaml', delete=False) as stream:
         yaml.safe_dump({'planner': {'ros__parameters': {
-            'link_lengths': [0.185, -0.1], 'interpolation': 'triangle'}}}, stream)
+            'robot': {'link_lengths': [0.185, -0.1]}, 'interpolation': 'triangle'}}}, stream)
     try:
         with NodeProcess('planner', params_files=[stream.name]) as planner:
             planner.process.wait(DEADLINE)

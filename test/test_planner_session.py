@@ -17,14 +17,15 @@ def line(length, count=11):
 def test_defaults_are_the_paper_s_and_valid():
     config = PlannerConfig().check()
     assert config.link_lengths == (0.185,) * 6 and config.step_period == 0.2
-    assert config.joint_limit == pytest.approx(math.radians(30.0))
+    assert config.joint_limits == pytest.approx([math.radians(30.0)])
     assert config.stroke == pytest.approx(1.11)
 
 
 @pytest.mark.parametrize('values, word', [
     ({'link_lengths': ()}, 'link_lengths'),
     ({'link_lengths': (0.1, math.nan)}, 'link_lengths'),
-    ({'joint_limit': 2.0}, 'joint_limit'),
+    ({'joint_limits': 2.0}, 'joint_limits'),
+    ({'joint_limits': (0.5, 0.5)}, 'joint_limits'),
     ({'iteration_tolerance': 0.6}, 'iteration_tolerance'),
     ({'interpolation': 'spline'}, 'interpolation'),
     ({'sampling_interval': 0.1}, 'sampling_interval'),
@@ -77,8 +78,8 @@ def test_states_through_a_whole_motion():
 def test_geometry_changes_only_while_idle():
     session = PlannerSession(PlannerConfig())
     session.submit_path(line(0.2))
-    reason = session.reconfigure(session.config.updated({'joint_limit': 0.3}))
-    assert 'joint_limit cannot change while' in reason
+    reason = session.reconfigure(session.config.updated({'joint_limits': 0.3}))
+    assert 'joint_limits cannot change while' in reason
     assert session.reconfigure(session.config.updated({'step_period': 0.05})) == ''
     assert session.config.step_period == 0.05
 

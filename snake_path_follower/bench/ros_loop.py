@@ -21,6 +21,7 @@ not installed, as `python -m snake_path_follower.nodes.<name>` from this checkou
 import gc
 import math
 import os
+import tempfile
 import threading
 import time
 
@@ -81,13 +82,14 @@ def measure_can(duration_s):
     from snake_path_follower.hardware.drive_master import DriveMaster
     from snake_path_follower.hardware.mock_robot import MockRobot
     from snake_path_follower.hardware.setpoints import SetpointGenerator
-    import yaml
+    from snake_path_follower.robot_description import from_params_files, params_file_values
 
-    with open(config_path('mock.yaml'), encoding='utf-8') as stream:
-        params = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
+    params = params_file_values([config_path('robot.yaml'), config_path('mock.yaml')],
+                                'hardware_bridge')
     values = {key: value for key, value in params.items() if key in DEFAULTS}
     values['channel'] = f'bench_can_{os.getpid()}'
-    config = BusConfig.from_dict(values)
+    config = BusConfig.from_description(
+        from_params_files([config_path('robot.yaml')], 'hardware_bridge'), values)
     listener = can.Bus(interface='virtual', channel=values['channel'],
                        receive_own_messages=False)
     mock = MockRobot(config, channel=values['channel'], interface='virtual').start()
@@ -244,10 +246,13 @@ def _measure_nodes(duration_s, latency_trials):
     spinner.start()
     points = np.asarray(scenarios.s_bend().resample(0.005).points)
     try:
+        robot = installed_config('robot.yaml')
         processes['hardware_bridge'] = NodeProcess(
-            'hardware_bridge', [installed_config('mock.yaml')], env=env)
+            'hardware_bridge', [robot, installed_config('mock.yaml')], env=env)
+        # The journal of this run in a folder of its own (not the user's ROS home).
         processes['planner'] = NodeProcess(
-            'planner', [installed_config('planner.yaml')], env=env)
+            'planner', [robot], {'journal_path': os.path.join(
+                tempfile.mkdtemp(prefix='bench_journal_'), 'planner_journal.json')}, env=env)
         for process in processes.values():
             time.sleep(0.05)
             if not process.alive():

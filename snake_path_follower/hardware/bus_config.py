@@ -1,10 +1,14 @@
 """
-Configuration of the CAN side (no ROS): node ids, COB-IDs, scalings, limits, timing.
+Configuration of the CAN side (no ROS): the robot's description plus the bus and timing.
 
-`DEFAULTS` is the single list of settings, with their defaults and descriptions; the ROS node
-declares one parameter per entry (the same names, flat) and `config/hardware_bridge.yaml`
-repeats them. `BusConfig.from_dict` validates a plain dict (from ROS parameters or a YAML file)
-and derives what the master and the mock need (drive and encoder lists, cable model, scalings).
+The robot itself (sections, joint limits, cable geometry, node ids, scalings, travel and speed
+limits) is a `robot_description.RobotDescription`, validated there by the one set of rules the
+planner uses too; `DEFAULTS` lists the settings of the bus, the timing, the closed loop and the
+mock, which only the bridge has. The ROS node declares one parameter per DEFAULTS entry (flat
+names) and one `robot.<name>` per description entry. `BusConfig.from_dict` takes a plain dict
+of both (flat names, as in tests and YAML files) and derives what the master and the mock need
+(drive and encoder lists, cable model, scalings); `BusConfig.from_description` takes the
+description and the bus settings apart.
 
 Drive order (also the order of the drive lists below): the cable drives of section 1 (cables
 k = 0, 1, 2 as in cable_model), then section 2, ..., then the feed drive. Cable drive node ids
@@ -21,13 +25,14 @@ import numpy as np
 
 from snake_path_follower.core.kinematics import joint_names
 from snake_path_follower.hardware import object_layout as ol
-from snake_path_follower.hardware.cable_model import (
-    CableModel, DriveLimits, FeedScaling, ServoScaling)
+from snake_path_follower.hardware.cable_model import DriveLimits
+from snake_path_follower.robot_description import (
+    DescriptionError, ENTRIES as ROBOT_ENTRIES, RobotDescription)
 
-_N = 6  # sections of the default (paper) robot
+# Former name of `joint_limits` (one value for all joints), still accepted by from_dict.
+_RENAMED = {'joint_limit': 'joint_limits'}
 
-# name: (default, description). Lists stand for "one value per drive/joint" (or one value
-# for all, where said).
+# name: (default, description): the bridge's own settings (the robot is in ROBOT_ENTRIES).
 DEFAULTS = {
     'mock': (False, 'simulate the drives and encoders on the bus (python-can virtual)'),
     'interface': ('socketcan', 'python-can interface (socketcan on the robot, virtual in mock)'),
@@ -43,33 +48,6 @@ DEFAULTS = {
     'step_period': (0.2, 'command period assumed until command stamps tell it (s)'),
     'auto_enable': (False, 'enable the drives at start-up without a service call'),
     'sdo_timeout': (0.3, 'SDO response timeout during configuration (s)'),
-    'link_lengths': ([0.185] * _N, 'joint-to-joint length of every link (m); sets n'),
-    'joint_limit': (math.radians(30.0), 'cone limit of every joint bending angle (rad)'),
-    'hole_radius': (0.012, 'radius of the cable holes (m)'),
-    'disk_offset': (0.008, 'distance of the disk faces from each joint centre (m)'),
-    'section_phase': ([i * 2.0 * math.pi / 3.0 / _N for i in range(_N)],
-                      'angle of cable 0 of every section about the link x axis (rad)'),
-    'cable_node_ids': (list(range(1, 3 * _N + 1)), 'node ids of the cable drives (3 per section)'),
-    'feed_node_id': (3 * _N + 1, 'node id of the feed drive'),
-    'encoder_node_ids': (list(range(33, 33 + _N)), 'node ids of the joint encoder modules'),
-    'rpdo_cob_base': (ol.RPDO1_BASE, 'RPDO1 COB-ID = this + node id (512 = 0x200)'),
-    'tpdo_cob_base': (ol.TPDO1_BASE, 'TPDO1 COB-ID = this + node id (384 = 0x180)'),
-    'pulley_radius': (0.01, 'cable pulley radius (m)'),
-    'gear_ratio': (10.0, 'motor turns per pulley turn'),
-    'counts_per_rev': (4096, 'drive position counts per motor turn'),
-    'cable_directions': ([1], 'counting direction of every cable drive (+1/-1; one for all)'),
-    'cable_zero_offsets': ([0.0], 'counts of every cable drive at the straight pose (one=all)'),
-    'pretension': (0.0005, 'cable taken up beyond the straight length (m)'),
-    'cable_travel': ([-0.04, 0.04], 'allowed cable length change [min, max] (m)'),
-    'max_cable_speed': (0.03, 'cable speed limit (m/s)'),
-    'feed_counts_per_metre': (1.0e6, 'feed drive counts per metre'),
-    'feed_direction': (1, 'counting direction of the feed drive'),
-    'feed_zero_offset': (0.0, 'feed drive counts at feed position 0'),
-    'feed_travel': ([-0.01, 1.2], 'allowed feed position [min, max] (m)'),
-    'max_feed_speed': (0.15, 'feed speed limit (m/s)'),
-    'encoder_counts_per_rad': (2.0 ** 14 / (2.0 * math.pi), 'encoder counts per radian'),
-    'encoder_directions': ([1], 'direction of every encoder channel, pitch/yaw per joint'),
-    'encoder_zero_offsets': ([0.0], 'encoder counts at angle 0, pitch/yaw per joint (one=all)'),
     'closed_loop': (False, 'correct the joint targets from the joint encoders (integral loop)'),
     'closed_loop_gain': (2.0, 'closed loop: integral gain (1/s; time constant = 1/gain)'),
     'closed_loop_max_correction': (0.1, 'closed loop: bound of each pitch/yaw correction (rad)'),
@@ -138,25 +116,23 @@ class BusConfig:
         return joint_names(self.n_sections)
 
     @property
+    def robot(self):
+        """Return the RobotDescription this configuration was built from."""
+        return self.__dict__['description']
+
+    @property
     def joint_limits(self):
-        return np.broadcast_to(np.asarray(self.values['joint_limit'], dtype=float),
-                               (self.n_sections,)).copy()
+        return np.array(self.robot.joint_limits, dtype=float)
 
     def cable_model(self):
-        return CableModel(self.n_sections, self.hole_radius, self.disk_offset,
-                          self.section_phase, link_lengths=self.link_lengths)
+        return self.robot.cable_model()
 
     def servo_scalings(self):
         """One ServoScaling per cable drive (in drive order)."""
-        return [ServoScaling(self.pulley_radius, self.gear_ratio, self.counts_per_rev,
-                             direction=int(self.cable_directions[i]),
-                             zero_offset=float(self.cable_zero_offsets[i]),
-                             pretension=self.pretension)
-                for i in range(self.n_cables)]
+        return self.robot.servo_scalings()
 
     def feed_scaling(self):
-        return FeedScaling(self.feed_counts_per_metre, int(self.feed_direction),
-                           float(self.feed_zero_offset))
+        return self.robot.feed_scaling()
 
     def drive_limits(self):
         """Return the DriveLimits of all drives (counts), from cable_travel and feed_travel."""
@@ -189,16 +165,39 @@ class BusConfig:
 
     @classmethod
     def from_dict(cls, given=None):
-        """Validate `given` (missing keys take DEFAULTS) and derive drives and encoders."""
-        given = dict(given or {})
-        unknown = sorted(set(given) - set(DEFAULTS))
+        """
+        Validate `given` and derive drives and encoders; raise ConfigError if it cannot be used.
+
+        given: flat names of DEFAULTS and of the robot description; missing keys take the
+        defaults.
+        """
+        given = {_RENAMED.get(key, key): value for key, value in dict(given or {}).items()}
+        unknown = sorted(set(given) - set(DEFAULTS) - set(ROBOT_ENTRIES))
         if unknown:
             raise ConfigError(f'unknown hardware setting(s): {", ".join(unknown)}')
-        values = {key: given.get(key, default) for key, (default, _) in DEFAULTS.items()}
+        try:
+            description = RobotDescription.from_values(
+                {key: value for key, value in given.items() if key in ROBOT_ENTRIES})
+        except DescriptionError as error:
+            raise ConfigError(str(error)) from None
+        return cls.from_description(
+            description, {key: value for key, value in given.items() if key in DEFAULTS})
+
+    @classmethod
+    def from_description(cls, description, settings=None):
+        """Validate the bus `settings` (DEFAULTS names) for `description`; derive the rest."""
+        settings = dict(settings or {})
+        unknown = sorted(set(settings) - set(DEFAULTS))
+        if unknown:
+            raise ConfigError(f'unknown hardware setting(s): {", ".join(unknown)}')
+        values = {key: settings.get(key, default) for key, (default, _) in DEFAULTS.items()}
         for key, value in values.items():
             if isinstance(value, tuple):
                 values[key] = list(value)
+        # The robot's entries read as attributes too (config.link_lengths), as plain lists.
+        values.update(description.to_dict())
         config = cls(values)
+        config.__dict__['description'] = description
         config._validate()
         config._derive()
         return config
@@ -209,25 +208,12 @@ class BusConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f'{name} must be a positive number, got {value!r}')
 
-    def _per_item(self, name, count):
-        value = list(self.values[name])
-        if len(value) == 1:
-            value = value * count
-        if len(value) != count:
-            raise ConfigError(f'{name} needs 1 or {count} values, got {len(value)}')
-        self.values[name] = value
-
     def _validate(self):
+        """Check the bus and timing rules (the robot's are RobotDescription's)."""
         v = self.values
         self._positive('bitrate', 'control_period', 'heartbeat_period', 'heartbeat_timeout',
                        'encoder_timeout', 'drive_timeout', 'command_timeout', 'step_period',
-                       'sdo_timeout', 'hole_radius', 'disk_offset', 'pulley_radius',
-                       'gear_ratio', 'counts_per_rev', 'feed_counts_per_metre',
-                       'max_cable_speed', 'max_feed_speed', 'encoder_counts_per_rad',
-                       'mock_lag', 'mock_speed_factor')
-        n = len(v['link_lengths'])
-        if n < 1:
-            raise ConfigError('link_lengths needs at least one link')
+                       'sdo_timeout', 'mock_lag', 'mock_speed_factor')
         try:
             ol.interpolation_period(v['control_period'])
         except ValueError as error:
@@ -241,32 +227,6 @@ class BusConfig:
                               '(control_period * encoder_sync_divider)')
         if v['drive_timeout'] <= v['control_period']:
             raise ConfigError('drive_timeout must exceed control_period')
-        if len(v['section_phase']) == 1:
-            v['section_phase'] = list(v['section_phase']) * n
-        if len(v['section_phase']) != n:
-            raise ConfigError(f'section_phase needs {n} values')
-        limit = np.asarray(v['joint_limit'], dtype=float)
-        if limit.size not in (1, n) or np.any(~(limit > 0)) or np.any(limit >= math.pi / 2):
-            raise ConfigError('joint_limit must be in (0, pi/2), one value or one per joint')
-        if len(v['cable_node_ids']) != 3 * n:
-            raise ConfigError(f'cable_node_ids needs {3 * n} ids (3 per section)')
-        if len(v['encoder_node_ids']) != n:
-            raise ConfigError(f'encoder_node_ids needs {n} ids (one per joint)')
-        ids = list(v['cable_node_ids']) + [v['feed_node_id']] + list(v['encoder_node_ids'])
-        if len(set(ids)) != len(ids) or any(not 1 <= int(i) <= 127 for i in ids):
-            raise ConfigError('node ids must be distinct and within 1..127')
-        self._per_item('cable_directions', 3 * n)
-        self._per_item('cable_zero_offsets', 3 * n)
-        self._per_item('encoder_directions', 2 * n)
-        self._per_item('encoder_zero_offsets', 2 * n)
-        for name in ('cable_directions', 'encoder_directions'):
-            if any(int(d) not in (1, -1) for d in v[name]):
-                raise ConfigError(f'{name} must be +1 or -1')
-        if int(v['feed_direction']) not in (1, -1):
-            raise ConfigError('feed_direction must be +1 or -1')
-        for name in ('cable_travel', 'feed_travel'):
-            if len(v[name]) != 2 or not v[name][0] < v[name][1]:
-                raise ConfigError(f'{name} must be [min, max] with min < max')
         if not isinstance(v['closed_loop'], bool):
             raise ConfigError(f'closed_loop must be true or false, got {v["closed_loop"]!r}')
         self._positive('closed_loop_gain', 'closed_loop_max_correction')

@@ -35,6 +35,7 @@ import can
 import canopen
 import numpy as np
 
+from snake_path_follower.core.kinematics import bending_of
 from snake_path_follower.hardware import object_layout as ol
 
 LOG = logging.getLogger(__name__)
@@ -214,14 +215,34 @@ class DriveMaster:
             self._goal = ol.GOAL_QUICK_STOP
             self._fault_reset_armed = False
 
-    def zero(self):
-        """Re-zero cable drives and encoders at the current (straight) pose; returns offsets."""
+    def zero(self, tolerance=None):
+        """
+        Re-zero cable drives and encoders at the current (straight) pose; returns offsets.
+
+        With `tolerance` (rad), refused (RuntimeError with the measured angles) unless every
+        joint's bending, as the encoders read it now, is below it: zeroing at a bend would
+        shift every later command by that bend, past the joint limits.
+        """
         with self._control_lock, self._lock:
             counts = [d.position for d in self.drives]
             pitch = [e.pitch for e in self.encoders]
             yaw = [e.yaw for e in self.encoders]
             if any(v is None for v in counts[:-1] + pitch + yaw):
                 raise RuntimeError('cannot zero: not every drive and encoder has reported')
+            if tolerance is not None:
+                raw = np.empty(2 * len(self.encoders))
+                raw[0::2], raw[1::2] = pitch, yaw
+                angles = self._encoder_sign * (raw - self._encoder_zero) \
+                    / self.config.encoder_counts_per_rad
+                bending = bending_of(angles[0::2], angles[1::2])
+                if np.any(bending > tolerance):
+                    bent = ', '.join(
+                        f'joint {j + 1}: pitch {angles[2 * j]:.4f}, yaw {angles[2 * j + 1]:.4f}'
+                        f' (bending {bending[j]:.4f})' for j in np.flatnonzero(
+                            bending > tolerance))
+                    raise RuntimeError(
+                        f'not zeroed: the encoders do not read straight (bending above '
+                        f'{tolerance:.4f} rad at {bent} rad); straighten the snake first')
             zero = np.empty(2 * len(self.encoders))
             zero[0::2], zero[1::2] = pitch, yaw
             self._encoder_zero = zero

@@ -9,13 +9,18 @@ A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side ha
                 diagnostics (DiagnosticArray): `hardware_bridge: bridge`, then one status per
                 drive and encoder (ok / stale / fault), at once on every change and every
                 `diagnostics_period`
+                robot_description (std_msgs/String, latched): the robot description it runs
+                with, as JSON (robot_description.RobotDescription.to_json)
     services    ~/enable (std_srvs/SetBool), ~/quick_stop (std_srvs/Trigger),
-                ~/zero (std_srvs/Trigger: the current pose is the straight pose)
+                ~/zero (std_srvs/Trigger: the current pose is the straight pose; refused
+                unless every joint's encoders read a bending below `zero_tolerance`)
 Closed loop on the joint encoders (`closed_loop`, off on the robot): see `hardware.joint_loop`;
 its correction is reported in the bridge status (`closed_loop_max_correction_rad`, ...).
-Parameters: `hardware.bus_config.DEFAULTS` (one ROS parameter per entry, read-only) plus
-`joint_states_period`, `diagnostics_period`; defaults in config/hardware_bridge.yaml (the
-robot: socketcan, can0, 1 Mbit/s), config/mock.yaml simulates the robot on a virtual bus.
+Parameters: the robot description `robot.*` (nodes/robot_parameters.py, the `/**:` section
+of config/robot.yaml, shared with the planner), `hardware.bus_config.DEFAULTS` (one ROS
+parameter per entry, read-only) plus `zero_tolerance`, `joint_states_period`,
+`diagnostics_period`; defaults in config/robot.yaml (the robot: socketcan, can0, 1 Mbit/s);
+the overlay config/mock.yaml simulates the robot on a virtual bus.
 """
 
 import threading
@@ -32,10 +37,16 @@ from snake_path_follower.hardware.drive_master import DriveMaster
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
+from snake_path_follower.nodes.robot_parameters import (
+    declare_robot_description, LATCHED_DESCRIPTION, plain_value, TOPIC as DESCRIPTION_TOPIC)
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
+from snake_path_follower.robot_description import DescriptionError
+from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 NODE_NAME = 'hardware_bridge'
+# ~/zero: the largest bending (rad) the encoders may read for the pose to count as straight.
+ZERO_TOLERANCE = 0.035
 
 
 class _Log:
@@ -61,29 +72,28 @@ class _Log:
         self._logger.error(self._format(message, args) + '\n' + traceback.format_exc())
 
 
-def _plain(value):
-    """ROS parameter value -> plain Python (arrays become lists)."""
-    if isinstance(value, (str, bool, int, float)) or value is None:
-        return value
-    return list(value)
-
-
 class HardwareBridge(Node):
     """Bridges the planner's commands to the drives and the measured state back to ROS."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, description) in DEFAULTS.items():
+        description = declare_robot_description(self)
+        for name, (default, text) in DEFAULTS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=True, dynamic_typing=True))
+                description=text, read_only=True, dynamic_typing=True))
+        self.declare_parameter('zero_tolerance', ZERO_TOLERANCE, ParameterDescriptor(
+            description='~/zero is refused unless every joint bending the encoders read is '
+                        'below this (rad)', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=1e-4, to_value=0.2)]))
         self.declare_parameter('joint_states_period', 0.05, ParameterDescriptor(
             description='period of joint_states (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]))
         self.declare_parameter('diagnostics_period', 0.5, ParameterDescriptor(
             description='period of diagnostics, besides every change (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        values = {name: _plain(self.get_parameter(name).value) for name in DEFAULTS}
-        self.config = BusConfig.from_dict(values)
+        values = {name: plain_value(self.get_parameter(name).value) for name in DEFAULTS}
+        self.config = BusConfig.from_description(description, values)
+        self._zero_tolerance = self.get_parameter('zero_tolerance').value
         self._joint_names = self.config.joint_names
         self._rejected = 0
         self._last_rejection = ''
@@ -101,6 +111,10 @@ class HardwareBridge(Node):
 
         self._state_publisher = self.create_publisher(JointState, 'joint_states', 10)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        # What this bridge runs with, for the planner to compare before it commands anything.
+        self._description_publisher = self.create_publisher(
+            String, DESCRIPTION_TOPIC, LATCHED_DESCRIPTION)
+        self._description_publisher.publish(String(data=description.to_json()))
         commands = MutuallyExclusiveCallbackGroup()
         self.create_subscription(JointState, 'joint_commands', self._on_joint_command, 10,
                                  callback_group=commands)
@@ -201,10 +215,11 @@ class HardwareBridge(Node):
 
     def _on_zero(self, request, response):
         try:
-            offsets = self.master.zero()
+            offsets = self.master.zero(tolerance=self._zero_tolerance)
         except RuntimeError as error:
             response.success = False
             response.message = str(error)
+            self.get_logger().warning(f'zero refused: {error}')
             return response
         response.success = True
         response.message = ('zeroed at the current (straight) pose: cable_zero_offsets '
@@ -338,7 +353,7 @@ def _status(name, level, message, hardware_id, values):
 
 def main(args=None):
     return run_node(HardwareBridge, NODE_NAME, args, start_errors={
-        (ConfigError, *PARAMETER_ERRORS): 'invalid parameters',
+        (ConfigError, DescriptionError, *PARAMETER_ERRORS): 'invalid parameters',
         (OSError, can.CanError): 'cannot open the CAN bus',  # e.g. no can0, no SocketCAN
     })
 

@@ -6,6 +6,9 @@ core library's PathFollower and the state machine.
 
 Subscribes:
     path              nav_msgs/Path in `frame_id` (latched publishers accepted)
+    robot_description std_msgs/String (latched), joint_states sensor_msgs/JointState: the
+                      robot as the bridge knows it (nodes/planner_robot.py); nothing is
+                      commanded until it matches and agrees (`require_robot`)
 Publishes, one of each per step while a motion is on (following, paused: hold, retracting):
     joint_commands    sensor_msgs/JointState joint_<i>_pitch, joint_<i>_yaw (rad, rad/s)
     feed_command      sensor_msgs/JointState `feed` (m, m/s)
@@ -15,7 +18,8 @@ and
                       change, every 0.1 s at most while moving, every 1 s otherwise
     ~/markers         visualization_msgs/MarkerArray: path, body, joints
 Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
-Parameters: see config/planner.yaml; invalid values are refused with the reason.
+Parameters: the robot description `robot.*` (read-only; nodes/robot_parameters.py) and the
+planner's own, see config/robot.yaml; invalid values are refused with the reason.
 
 The step timer, the path subscription, the services and the reports each have their own
 callback group; with the MultiThreadedExecutor of `main` a path being validated and resampled
@@ -38,10 +42,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
     FEED_JOINT, interleave, joint_names, joint_state, path_message_points, PathMessageError)
+from snake_path_follower.nodes.planner_robot import RobotLink
 from snake_path_follower.nodes.planner_session import (
     ConfigError, ERROR, PlannerConfig, PlannerSession)
 from snake_path_follower.nodes.qos import LATCHED_PATH
+from snake_path_follower.nodes.robot_parameters import declare_robot_description
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
+from snake_path_follower.robot_description import DescriptionError, PLANNING_ENTRIES
+from snake_path_follower.supervision import ERROR as ROBOT_ERROR, WARN as ROBOT_WARN
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -58,13 +66,6 @@ def _range(low, high):
 
 PARAMETERS = {
     # name: (default, descriptor)
-    'link_lengths': (list(DEFAULTS.link_lengths), ParameterDescriptor(
-        description='length of each section from the base (m); their number is the number '
-                    'of sections (2 joints each)',
-        additional_constraints='1..64 values, each 0.001..10 m; not while the body is out')),
-    'joint_limit': (DEFAULTS.joint_limit, ParameterDescriptor(
-        description='cone half-angle limit of every joint bending angle (rad)',
-        floating_point_range=_range(1e-3, math.pi / 2))),
     'iteration_tolerance': (DEFAULTS.iteration_tolerance, ParameterDescriptor(
         description='the limit is met when every angle is within joint_limit and the '
                     'repositioned joints sit at joint_limit - tolerance (rad)',
@@ -90,10 +91,6 @@ PARAMETERS = {
     'step_period': (DEFAULTS.step_period, ParameterDescriptor(
         description='time between two commands (s)',
         floating_point_range=_range(1e-3, 10.0))),
-    'feed_stroke': (DEFAULTS.feed_stroke, ParameterDescriptor(
-        description='travel of the feed base (m); 0 = the total body length',
-        floating_point_range=_range(0.0, 640.0),
-        additional_constraints='at most the total body length')),
     'frame_id': (DEFAULTS.frame_id, ParameterDescriptor(
         description='frame of the paths and markers: feed axis +x, entry point at the origin',
         additional_constraints='non-empty, no spaces')),
@@ -108,6 +105,8 @@ class Planner(Node):
 
     def __init__(self, **kwargs):
         super().__init__('planner', **kwargs)
+        # The robot: the same `robot.*` parameters, by the same rules, as the bridge's.
+        self._description = declare_robot_description(self)
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         # Raises ConfigError (caught in main) when the values given at start cannot be used.
@@ -139,6 +138,8 @@ class Planner(Node):
                           callback_group=self._report_group)
         self.create_timer(MARKER_PERIOD, self._publish_markers,
                           callback_group=self._report_group)
+        # Last of __init__'s subscriptions: the interlock is on before anything can move.
+        self._robot = RobotLink(self, self._session, self._description)
         self._marker_version = None
         self._diagnostics_sent = -math.inf
         self._path_received = None
@@ -146,8 +147,8 @@ class Planner(Node):
         self._status_name = f'{self.get_name()}: planner'
         config = self._session.config
         self.get_logger().info(
-            f'{len(config.link_lengths)} sections, {config.total_length:.3f} m, joint limit '
-            f'{math.degrees(config.joint_limit):.2f} deg, step {config.feed_step * 1e3:.2f} mm '
+            f'{len(config.link_lengths)} sections, {config.total_length:.3f} m, joint limits '
+            f'{_degrees(config.joint_limits)} deg, step {config.feed_step * 1e3:.2f} mm '
             f'every {config.step_period:.3f} s, paths in {config.frame_id!r}')
 
     @property
@@ -158,6 +159,7 @@ class Planner(Node):
 
     def _config_from_parameters(self):
         values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        values.update({name: getattr(self._description, name) for name in PLANNING_ENTRIES})
         return DEFAULTS.updated(values).check()
 
     def _on_set_parameters(self, parameters):
@@ -216,6 +218,7 @@ class Planner(Node):
             self._publish_diagnostics()
 
     def _publish_command(self, command):
+        self._robot.write_journal()  # before the command: a restart finds where it goes
         stamp = self.get_clock().now().to_msg()
         self._joint_publisher.publish(joint_state(
             _names(len(command.pitch)), interleave(command.pitch, command.yaw),
@@ -241,9 +244,11 @@ class Planner(Node):
         stats = status['stats']
         rejected_last = stats.last_rejected_at > stats.last_accepted_at
         level = DiagnosticStatus.OK
-        if status['state'] == ERROR:
+        robot_level, robot_values = self._robot.report()
+        if status['state'] == ERROR or robot_level == ROBOT_ERROR:
             level = DiagnosticStatus.ERROR
-        elif rejected_last or not stats.converged or stats.clamped_steps:
+        elif (rejected_last or not stats.converged or stats.clamped_steps
+              or robot_level == ROBOT_WARN):
             level = DiagnosticStatus.WARN
         values = {
             'state': status['state'],
@@ -275,6 +280,7 @@ class Planner(Node):
             'paths_rejected': str(stats.paths_rejected),
             'last_rejected_path': stats.last_rejected,
             'error': stats.error,
+            **robot_values,
         }
         self._diagnostics_sent = time.monotonic()
         msg = DiagnosticArray()
@@ -313,6 +319,13 @@ class Planner(Node):
         self._marker_publisher.publish(markers)
 
 
+def _degrees(limits):
+    """Joint limits for the log: one figure when all are alike."""
+    values = sorted({round(math.degrees(v), 2) for v in limits})
+    return f'{values[0]:.2f}' if len(values) == 1 else '[' + ', '.join(
+        f'{math.degrees(v):.2f}' for v in limits) + ']'
+
+
 @functools.lru_cache(maxsize=8)
 def _names(n_sections):
     return tuple(joint_names(n_sections))
@@ -320,7 +333,7 @@ def _names(n_sections):
 
 def main(args=None):
     return run_node(Planner, 'planner', args, start_errors={
-        (ConfigError, *PARAMETER_ERRORS): 'invalid parameters'})
+        (ConfigError, DescriptionError, *PARAMETER_ERRORS): 'invalid parameters'})
 
 
 if __name__ == '__main__':

@@ -14,6 +14,11 @@ States:
     done        end of the path or of the feed stroke reached (`stop_reason` says which)
     retracting  feeding back along the traversed path to the entry point (then idle)
     error       a step failed unexpectedly; nothing is commanded (retract or reset)
+
+Interlock (`interlock(reason)`, set by the planner node from `supervision.RobotWatch`): while
+the robot is not known to be there and agreeing, nothing is commanded at all; a motion pauses
+(`held`) and goes on by itself when the interlock is lifted; a path that would start a motion
+is accepted and waits, paused; resume and retract are refused with the reason.
 """
 
 from dataclasses import dataclass, field, fields, replace
@@ -25,6 +30,7 @@ import numpy as np
 
 from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
+from snake_path_follower.robot_description import planning_problems
 
 IDLE = 'idle'
 FOLLOWING = 'following'
@@ -48,8 +54,9 @@ class ConfigError(ValueError):
 class PlannerConfig:
     """Everything the planner is configured with (SI units: m, rad, s)."""
 
+    # The robot's planning entries (from its RobotDescription in the node).
     link_lengths: tuple = (0.185,) * 6
-    joint_limit: float = math.radians(30.0)
+    joint_limits: tuple = (math.radians(30.0),)  # one per joint, or one for all
     iteration_tolerance: float = math.radians(0.01)
     max_iterations: int = 100
     interpolation: str = 'triangle'
@@ -62,7 +69,7 @@ class PlannerConfig:
     path_tolerance: float = 0.01
 
     # What defines the follower: none of it may change while the body is out.
-    GEOMETRY = ('link_lengths', 'joint_limit', 'iteration_tolerance', 'max_iterations',
+    GEOMETRY = ('link_lengths', 'joint_limits', 'iteration_tolerance', 'max_iterations',
                 'interpolation', 'use_joint_limits', 'sampling_interval', 'feed_stroke')
 
     @classmethod
@@ -75,8 +82,8 @@ class PlannerConfig:
         for name, value in values.items():
             if name not in self.names():
                 raise ConfigError(f'unknown planner parameter {name!r}')
-            if name == 'link_lengths':
-                value = tuple(float(v) for v in value)
+            if name in ('link_lengths', 'joint_limits'):
+                value = tuple(float(v) for v in np.atleast_1d(value))
             converted[name] = value
         return replace(self, **converted)
 
@@ -91,18 +98,14 @@ class PlannerConfig:
 
     def problems(self):
         """Every reason why this configuration cannot be used (empty when it can)."""
-        found = []
+        # The robot's entries by the robot description's own rules (one set for every node).
+        found = planning_problems(self.link_lengths, self.joint_limits, self.feed_stroke)
         lengths = self.link_lengths
-        if not 1 <= len(lengths) <= 64:
-            found.append(f'link_lengths needs 1..64 sections, got {len(lengths)}')
-        elif not all(math.isfinite(v) and 1e-3 <= v <= 10.0 for v in lengths):
-            found.append(f'link_lengths must each be 0.001..10 m, got {list(lengths)}')
-        if not (math.isfinite(self.joint_limit) and 0.0 < self.joint_limit <= math.pi / 2):
-            found.append(f'joint_limit must be in (0, pi/2] rad, got {self.joint_limit}')
+        smallest_limit = min(self.joint_limits, default=0.0)
         if not (math.isfinite(self.iteration_tolerance)
-                and 0.0 < self.iteration_tolerance < min(0.1, max(self.joint_limit, 1e-12))):
+                and 0.0 < self.iteration_tolerance < min(0.1, max(smallest_limit, 1e-12))):
             found.append('iteration_tolerance must be > 0 and below both 0.1 rad and '
-                         f'joint_limit, got {self.iteration_tolerance}')
+                         f'the smallest joint limit, got {self.iteration_tolerance}')
         if not 1 <= self.max_iterations <= 100000:
             found.append(f'max_iterations must be 1..100000, got {self.max_iterations}')
         if self.interpolation not in INTERPOLATIONS:
@@ -118,10 +121,6 @@ class PlannerConfig:
                          f'({shortest / 2:.4g} m), got {self.feed_step}')
         if not (math.isfinite(self.step_period) and 1e-3 <= self.step_period <= 10.0):
             found.append(f'step_period must be 0.001..10 s, got {self.step_period}')
-        if not (math.isfinite(self.feed_stroke)
-                and 0.0 <= self.feed_stroke <= self.total_length + 1e-12):
-            found.append('feed_stroke must be 0 (= body length) or up to the body length '
-                         f'({self.total_length:.4g} m), got {self.feed_stroke}')
         if not self.frame_id or self.frame_id != self.frame_id.strip() or ' ' in self.frame_id:
             found.append(f'frame_id must be a non-empty name without spaces, '
                          f'got {self.frame_id!r}')
@@ -192,7 +191,8 @@ class PlannerSession:
 
     def __init__(self, config, clock=time.perf_counter):
         self._clock = clock
-        self._lock = threading.Lock()
+        # Re-entrant: an emit callback (lock held) may read the session, e.g. for the journal.
+        self._lock = threading.RLock()
         self._config = config.check()
         self._model = self._make_model(config)
         self._state = IDLE
@@ -201,6 +201,8 @@ class PlannerSession:
         self._follower = None
         self._path = None
         self._version = 0
+        self._interlock = ''
+        self._held = False  # paused by the interlock, not by the operator
         self.stats = Stats()
         self._set_retracted()
 
@@ -208,7 +210,7 @@ class PlannerSession:
 
     @staticmethod
     def _make_model(config):
-        return SnakeModel(np.array(config.link_lengths), config.joint_limit,
+        return SnakeModel(np.array(config.link_lengths), np.array(config.joint_limits),
                           feed_stroke=config.stroke)
 
     @property
@@ -382,7 +384,11 @@ class PlannerSession:
         self.stats.last_accepted_at = self._clock()
         command = None
         nothing_ahead = plan['path'].length - self._tip_arc_length < 1e-9
-        if self._state == IDLE or (self._state == DONE and not nothing_ahead):
+        starts = self._state == IDLE or (self._state == DONE and not nothing_ahead)
+        if self._interlock and starts:
+            self._state, self._resume_state, self._held = PAUSED, FOLLOWING, True
+            self._stop_reason = ''
+        elif starts:
             self._state = FOLLOWING
             self._stop_reason = ''
             command = self._step_locked()
@@ -405,6 +411,8 @@ class PlannerSession:
             return command
 
     def _step_locked(self):
+        if self._interlock:
+            return None  # the robot is not known to be where the planner is: command nothing
         if self._state == PAUSED:
             return self._command(self._pitch, self._yaw, self._feed)
         if self._state == FOLLOWING:
@@ -442,7 +450,8 @@ class PlannerSession:
     def _apply(self, arrangement, elapsed):
         """Record a step's arrangement (lock held) and turn it into a safe Command."""
         config = self._config
-        pitch, yaw, _ = clamp_to_cone(arrangement.pitch, arrangement.yaw, config.joint_limit)
+        limits = np.asarray(config.joint_limits)
+        pitch, yaw, _ = clamp_to_cone(arrangement.pitch, arrangement.yaw, limits)
         feed = float(np.clip(arrangement.base_displacement, 0.0, config.stroke))
         stats = self.stats
         stats.steps += 1
@@ -459,7 +468,7 @@ class PlannerSession:
         stats.max_body_deviation = max(stats.max_body_deviation, stats.body_deviation)
         excess = bending_of(np.asarray(arrangement.pitch), np.asarray(arrangement.yaw))
         stats.max_bending = max(stats.max_bending, float(np.max(excess, initial=0.0)))
-        if np.any(excess > config.joint_limit + LIMIT_SLACK):
+        if np.any(excess > limits + LIMIT_SLACK):
             stats.clamped_steps += 1
         change = np.concatenate([np.abs(pitch - self._pitch), np.abs(yaw - self._yaw)])
         stats.max_joint_change = max(stats.max_joint_change, float(np.max(change, initial=0)))
@@ -492,14 +501,18 @@ class PlannerSession:
                 self._version += 1
                 return True, f'paused ({self._resume_state})'
             if self._state == PAUSED:
+                self._held = False  # the operator's pause now: no going on by itself
                 return True, 'already paused'
             return False, f'nothing to pause: state is {self._state}'
 
     def resume(self):
         """Go on with the paused motion; (success, message)."""
         with self._lock:
+            if self._interlock:
+                return False, f'cannot resume: {self._interlock}'
             if self._state == PAUSED:
                 self._state = self._resume_state
+                self._held = False
                 self._version += 1
                 return True, f'resumed {self._state}'
             if self._state in (FOLLOWING, RETRACTING):
@@ -513,6 +526,9 @@ class PlannerSession:
                 return True, 'already retracted (idle)'
             if self._follower is None:
                 return False, f'no traversed path to retract along (state {self._state})'
+            if self._interlock:
+                return False, f'cannot retract: {self._interlock}'
+            self._held = False
             self._state = RETRACTING
             self._stop_reason = ''
             self._version += 1
@@ -526,6 +542,7 @@ class PlannerSession:
                                'call retract first: a reset now would command a jump')
             self._state = IDLE
             self._resume_state = FOLLOWING
+            self._held = False
             self._stop_reason = ''
             self._follower = None
             self._path = None
@@ -563,4 +580,116 @@ class PlannerSession:
                 'pitch': self._pitch.copy(),
                 'yaw': self._yaw.copy(),
                 'version': self._version,
+                'interlock': self._interlock,
+                'held': self._held,
             }
+
+    # ---------------------------------------------------------------- interlock
+
+    def interlock(self, reason):
+        """
+        Command nothing while `reason` is set (the robot is not known to be there); '' lifts it.
+
+        A motion pauses (held) and goes on by itself when the interlock is lifted, unless the
+        operator paused or retracted meanwhile. Returns True when the interlock changed.
+        """
+        with self._lock:
+            if reason == self._interlock:
+                return False
+            self._interlock = reason
+            if reason and self._state in (FOLLOWING, RETRACTING):
+                self._resume_state, self._state, self._held = self._state, PAUSED, True
+            elif not reason and self._state == PAUSED and self._held:
+                self._state, self._held = self._resume_state, False
+            self._version += 1
+            return True
+
+    def planned_pose(self):
+        """Return the pose of the last command, (pitch, yaw, feed): where the robot should be."""
+        with self._lock:
+            return self._pitch.copy(), self._yaw.copy(), self._feed
+
+    # ---------------------------------------------------------------- journal
+
+    # The parameters a journal's motion depends on: a restore needs the same values.
+    JOURNAL_PLANNING = ('feed_step', 'sampling_interval', 'interpolation', 'use_joint_limits',
+                        'iteration_tolerance', 'max_iterations')
+
+    def journal_record(self):
+        """Return what a restart needs to go on (plain JSON values) and its version."""
+        with self._lock:
+            config = self._config
+            return {
+                'state': self._state,
+                'resume_state': self._resume_state,
+                'stop_reason': self._stop_reason,
+                'feed': float(self._feed),
+                'pitch': [float(v) for v in self._pitch],
+                'yaw': [float(v) for v in self._yaw],
+                'tip_arc_length': float(self._tip_arc_length),
+                'path': (np.asarray(self._path.points).tolist()
+                         if self._path is not None else None),
+                'planning': {name: getattr(config, name) for name in self.JOURNAL_PLANNING},
+            }, self._version
+
+    def replay(self, record):
+        """
+        Rebuild the motion of a journal record: (follower, arrangement) at its feed.
+
+        The follower walks the recorded path (the traversed part and what is ahead) from the
+        entry point to the recorded feed, step by step as the motion did. Raises ValueError
+        with the reason when the record does not fit this planner.
+        """
+        config = self._config
+        planning = record.get('planning', {})
+        differing = [name for name in self.JOURNAL_PLANNING
+                     if planning.get(name) != getattr(config, name)]
+        if differing:
+            raise ValueError('journal written with other planning parameters: ' + ', '.join(
+                f'{name} {planning.get(name)!r} (now {getattr(config, name)!r})'
+                for name in differing))
+        n = self.n_sections
+        if len(record['pitch']) != n or len(record['yaw']) != n:
+            raise ValueError(f'journal of a snake with {len(record["pitch"])} sections')
+        if record['path'] is None:
+            raise ValueError('journal without a path')
+        path = TargetPath(np.asarray(record['path'], dtype=float))
+        follower = PathFollower(
+            self._model, path, interpolation=config.interpolation,
+            use_joint_limits=config.use_joint_limits, tolerance=config.iteration_tolerance,
+            max_iterations=config.max_iterations)
+        target = float(record['feed'])
+        arrangement = follower.arrangement
+        while arrangement.base_displacement < target - 1e-12 and not follower.done:
+            arrangement = follower.step(min(config.feed_step,
+                                            target - arrangement.base_displacement))
+        return follower, path, arrangement
+
+    def restore(self, record, follower, path, arrangement):
+        """
+        Take over a replayed journal motion (state idle only): paused at the recorded pose.
+
+        Nothing moves until the operator calls resume (on along the path) or retract (home
+        along the traversed path); a motion that was done stays done.
+        """
+        with self._lock:
+            if self._state != IDLE:
+                return False, f'not restored: the planner is {self._state}'
+            self._follower = follower
+            self._path = path
+            self._pitch = np.array(record['pitch'], dtype=float)
+            self._yaw = np.array(record['yaw'], dtype=float)
+            self._feed = float(record['feed'])
+            self._body = np.asarray(arrangement.points, dtype=float)
+            self._tip_arc_length = float(arrangement.tip_arc_length)
+            state, resume = record['state'], record['resume_state']
+            if state == DONE:
+                self._state, self._stop_reason = DONE, record.get('stop_reason', '')
+            else:
+                self._state = PAUSED
+                self._resume_state = state if state in (FOLLOWING, RETRACTING) else (
+                    resume if resume in (FOLLOWING, RETRACTING) else FOLLOWING)
+            self._held = False
+            self._version += 1
+            return True, (f'restored from the journal: {self._state} at feed '
+                          f'{self._feed:.4f} m')

@@ -1,0 +1,233 @@
+"""
+The planner's link to the robot: description check, joint_states agreement, journal (ROS).
+
+A part of the planner node kept in its own file (the logic is ROS-free: supervision.py,
+journal.py, PlannerSession.interlock / replay / restore). With `require_robot` (the default):
+    subscribes  robot_description (std_msgs/String, latched; from the hardware_bridge)
+                joint_states (sensor_msgs/JointState; measured joints and feed)
+    parameters  joint_tolerance (rad), feed_tolerance (m): the measured pose agrees with
+                the planner's; joint_states_timeout (s): then "robot not responding";
+                journal_path ('' = $ROS_HOME/snake_path_follower/<node>_journal.json)
+Every 0.1 s and on every joint_states it judges the robot (supervision.RobotWatch) and sets
+or lifts the session's interlock, logging each change once; it writes the journal before
+every command that changes the pose and after every change of state; at start it reads the
+journal and, once the robot reports a pose that matches it, comes up paused at that pose.
+"""
+
+import math
+import threading
+import time
+
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from sensor_msgs.msg import JointState
+from snake_path_follower import supervision
+from snake_path_follower.journal import default_path, Journal, JournalError
+from snake_path_follower.nodes.planner_session import IDLE
+from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION, TOPIC
+from snake_path_follower.supervision import Pose, RobotWatch
+from std_msgs.msg import String
+
+CHECK_PERIOD = 0.1  # s between judgements besides every joint_states
+MOVING = ('following', 'retracting')
+
+
+def _range(low, high):
+    return [FloatingPointRange(from_value=float(low), to_value=float(high))]
+
+
+PARAMETERS = {
+    'require_robot': (True, ParameterDescriptor(
+        description="command nothing until the bridge's robot_description matches and "
+                    'joint_states agree (false: open loop, tests and offline use only; no '
+                    'journal then)', read_only=True)),
+    'joint_tolerance': (supervision.JOINT_TOLERANCE, ParameterDescriptor(
+        description='the measured pose agrees when every joint angle is within this of the '
+                    "planner's (rad)", read_only=True, floating_point_range=_range(1e-4, 0.5))),
+    'feed_tolerance': (supervision.FEED_TOLERANCE, ParameterDescriptor(
+        description='... and the feed within this (m)', read_only=True,
+        floating_point_range=_range(1e-5, 0.1))),
+    'joint_states_timeout': (supervision.JOINT_STATES_TIMEOUT, ParameterDescriptor(
+        description='no joint_states for this long: pause, ERROR robot not responding (s)',
+        read_only=True, floating_point_range=_range(0.05, 60.0))),
+    'journal_path': ('', ParameterDescriptor(
+        description='journal file; empty: $ROS_HOME/snake_path_follower/<node>_journal.json',
+        read_only=True)),
+}
+
+
+class RobotLink:
+    """Watches the robot for the planner node and keeps its journal."""
+
+    def __init__(self, node, session, description, clock=time.monotonic):
+        """Declare the parameters and, with require_robot, subscribe and read the journal."""
+        self._node = node
+        self._session = session
+        self._clock = clock
+        for name, (default, descriptor) in PARAMETERS.items():
+            node.declare_parameter(name, default, descriptor)
+        value = lambda name: node.get_parameter(name).value  # noqa: E731
+        self.enabled = bool(value('require_robot'))
+        self.watch = RobotWatch(description, joint_tolerance=value('joint_tolerance'),
+                                feed_tolerance=value('feed_tolerance'),
+                                timeout=value('joint_states_timeout'), clock=clock)
+        self.verdict = supervision.Verdict()
+        self.journal = None
+        self.journal_status = 'off (require_robot false)'
+        self._pending = None  # a journal record waiting for the robot's pose
+        self._written_version = None
+        self._write_lock = threading.Lock()
+        self._last_motion = -math.inf
+        if not self.enabled:
+            return
+        # Before any callback can start a motion: nothing moves until the robot is known.
+        self._apply(supervision.Verdict('waiting for the robot description on '
+                                        'robot_description', supervision.WARN))
+        path = value('journal_path') or default_path(node.get_name())
+        self.journal = Journal(path, description.fingerprint())
+        self._read_journal()
+        group = MutuallyExclusiveCallbackGroup()
+        node.create_subscription(String, TOPIC, self._on_description, LATCHED_DESCRIPTION,
+                                 callback_group=group)
+        node.create_subscription(JointState, 'joint_states', self._on_joint_states, 10,
+                                 callback_group=group)
+        node.create_timer(CHECK_PERIOD, self._check, callback_group=group)
+
+    # ---------------------------------------------------------------- journal
+
+    def _read_journal(self):
+        if not self.journal.exists():
+            self.journal_status = f'none yet ({self.journal.path})'
+            return
+        try:
+            record = self.journal.read()
+            if record.get('state') == IDLE or record.get('path') is None:
+                self.journal_status = f'read: idle, nothing to restore ({self.journal.path})'
+                return
+            self._pending = record
+            self._pending_replay = self._session.replay(record)
+        except (JournalError, ValueError, KeyError, TypeError) as error:
+            self._refuse(f'journal {self.journal.path} refused: {error}')
+            return
+        self.journal_status = (f'motion at feed {record["feed"]:.4f} m ({record["state"]}) '
+                               'waiting for the robot to compare')
+        self._node.get_logger().info(f'journal {self.journal.path}: {self.journal_status}')
+
+    def _refuse(self, reason):
+        self._pending = None
+        try:
+            kept = self.journal.set_aside()
+            reason += f'; kept as {kept}'
+        except OSError as error:
+            reason += f'; could not be set aside: {error}'
+        self.journal_status = reason
+        self._node.get_logger().error(
+            reason + '. Nothing is restored; nothing moves while the measured pose does not '
+            "agree with the planner's (see the README: recovery after a crash)")
+
+    def _try_restore(self):
+        """With the robot known and agreeing with the journal: take the journal over."""
+        record, (follower, path, arrangement) = self._pending, self._pending_replay
+        planned = Pose(record['pitch'], record['yaw'], record['feed'])
+        disagreement = self.watch.disagreement(planned)
+        if disagreement:
+            self._refuse(f'journal {self.journal.path} refused: it does not match the robot: '
+                         + disagreement.replace("the planner's", "the journal's"))
+            return
+        self._pending = None
+        success, message = self._session.restore(record, follower, path, arrangement)
+        self.journal_status = message
+        if success:
+            self._node.get_logger().warning(
+                f'{message}: nothing moves by itself; call ~/resume to go on along the path '
+                'or ~/retract to bring the body home along the traversed path')
+        else:
+            self._node.get_logger().error(message)
+
+    def write_journal(self):
+        """Write the journal when the session changed (before a command goes out, too)."""
+        if self.journal is None or self._pending is not None:
+            return
+        # The record first (the session's lock, re-entrant in the step thread), then the
+        # file's lock: the other order could deadlock against a step emitting a command.
+        record, version = self._session.journal_record()
+        with self._write_lock:
+            if self._written_version is not None and version <= self._written_version:
+                return  # this or a newer state is on disk already
+            try:
+                self.journal.write(record)
+            except OSError as error:
+                self.journal_status = f'cannot be written: {error}'
+                self._node.get_logger().error(
+                    f'journal {self.journal.path}: {self.journal_status}',
+                    throttle_duration_sec=5.0)
+                return
+            self._written_version = version
+            self.journal_status = f'written ({self.journal.path})'
+
+    # ---------------------------------------------------------------- the robot
+
+    def _on_description(self, msg):
+        before = self.watch.description_problem
+        problem = self.watch.on_description(msg.data)
+        if problem != before:
+            if problem:
+                self._node.get_logger().error(f'{problem}: nothing moves')
+            else:
+                self._node.get_logger().info("robot description matches the hardware_bridge's")
+        self._check()
+
+    def _on_joint_states(self, msg):
+        self.watch.on_joint_states(list(msg.name), list(msg.position))
+        self._check()
+
+    def _check(self):
+        status = self._session.status()
+        now = self._clock()
+        if status['state'] in MOVING:
+            self._last_motion = now
+        at_rest = status['state'] not in MOVING and now - self._last_motion >= \
+            supervision.SETTLE_TIME
+        if self._pending is not None:
+            if self.watch.description_problem != '' or not self.watch.fresh():
+                self._apply(self.watch.verdict(None, check_pose=False))
+                return
+            self._try_restore()
+            status = self._session.status()
+        planned = Pose(status['pitch'], status['yaw'], status['feed'])
+        self._apply(self.watch.verdict(planned, check_pose=at_rest))
+        self.write_journal()
+
+    def _apply(self, verdict):
+        previous = self.verdict
+        self.verdict = verdict
+        self._session.interlock(verdict.reason)
+        if verdict.reason == previous.reason:
+            return
+        logger = self._node.get_logger()
+        if not verdict.reason:
+            logger.info('robot reports and agrees: commanding again' if previous.reason
+                        else 'robot reports and agrees')
+        elif verdict.reason.split(':')[0] == previous.reason.split(':')[0] and \
+                verdict.level == previous.level:
+            return  # the same condition with new figures (e.g. its age): logged once
+        elif verdict.level == supervision.ERROR:
+            logger.error(verdict.reason)
+        else:
+            logger.warning(verdict.reason)
+
+    # ---------------------------------------------------------------- reports
+
+    def report(self):
+        """(level, values) for the planner's diagnostics."""
+        if not self.enabled:
+            return supervision.OK, {'robot': 'not watched (require_robot false)',
+                                    'journal': self.journal_status}
+        verdict = self.verdict
+        measured = self.watch.measured
+        values = {
+            'robot': verdict.reason or 'ok',
+            'measured_pose': supervision.format_pose(measured) if measured else '',
+            'journal': self.journal_status,
+        }
+        return verdict.level, values
