@@ -14,6 +14,7 @@ Stated tolerances (mock: drive lag 20 ms, encoders every 50 ms, 14-bit encoders)
 
 import itertools
 import math
+import re
 import socket
 import time
 
@@ -308,3 +309,45 @@ def test_invalid_parameters_exit_with_the_reason():
         wait_for(lambda: not process.alive(), 20.0, what='exit on invalid parameters')
         assert process.process.returncode == 1
         assert 'invalid parameters: control_period' in process.output()
+
+
+def test_zero_at_a_bend_is_refused_with_the_measured_angles(ros, bridges):
+    # Tried as a new user would: zero at a 0.3 rad bend, then command 0.5 rad. Zeroing there
+    # would take the bend as straight and drive the joint 0.3 rad past its limit.
+    bridge = bridges()
+    publisher = ros.publisher(JointState, 'joint_commands')
+    ros.wait_for_subscribers(publisher)
+    q = np.zeros(12)
+    q[1] = 0.3  # joint 1 yaw
+    publisher.publish(joint_command(ros, q, np.zeros(12)))
+    wait_for(lambda: abs(bridge.master.snapshot().joint_positions[1] - 0.3) < 2e-3, 3.0,
+             what='joint 1 at 0.3 rad')
+    response = ros.call(Trigger, '/hardware_bridge/zero')
+    assert not response.success
+    assert re.search(r'joint 1: pitch 0\.0000, yaw 0\.(29|30)\d\d \(bending', response.message), \
+        response.message
+    assert 'straighten the snake first' in response.message
+    # The zero was kept: 0.5 rad commanded is 0.5 rad measured, within the 0.524 rad limit
+    # (a zero taken at the bend would have put the joint at 0.8 rad).
+    q[1] = 0.5
+    publisher.publish(joint_command(ros, q, np.zeros(12)))
+    wait_for(lambda: abs(bridge.master.snapshot().joint_positions[1] - 0.5) < 2e-3, 3.0,
+             what='joint 1 at 0.5 rad')
+    assert bridge.master.snapshot().joint_positions[1] <= bridge.config.joint_limits[0]
+    # Straight again (within zero_tolerance): zeroing is allowed.
+    publisher.publish(joint_command(ros, np.zeros(12), np.zeros(12)))
+    wait_for(lambda: np.max(np.abs(bridge.master.snapshot().joint_positions)) < 2e-3, 3.0,
+             what='straight')
+    assert ros.call(Trigger, '/hardware_bridge/zero').success
+
+
+def test_bridge_publishes_its_robot_description_latched(ros, bridges):
+    bridge = bridges(**{'robot.joint_limits': [0.5, 0.5, 0.2, 0.5, 0.5, 0.5]})
+    from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
+    from snake_path_follower.robot_description import RobotDescription
+    from std_msgs.msg import String
+    # Subscribed after the bridge published: latched, it still arrives.
+    descriptions = ros.record(String, 'robot_description', LATCHED_DESCRIPTION)
+    wait_for(lambda: len(descriptions) > 0, 5.0, what='robot_description')
+    published = RobotDescription.from_json(descriptions.last().data)
+    assert published == bridge.config.robot and published.joint_limits[2] == 0.2

@@ -20,7 +20,7 @@ from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.nodes.planner_session import PlannerConfig
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
 from snake_path_follower.robot_description import (
-    defaults, DescriptionError, ENTRIES, from_params_files, params_file_values,
+    DescriptionError, ENTRIES, from_params_files, params_file_values,
     RobotDescription)
 from std_msgs.msg import String
 import yaml
@@ -123,7 +123,7 @@ def test_params_files_merge_like_ros(tmp_path):
 
 
 def seventh_section_overlay(folder):
-    """A YAML overlay that adds a seventh section and limits joint 3 to 10 degrees."""
+    """Write a YAML overlay that adds a seventh section and limits joint 3 to 10 deg."""
     limits = [math.radians(30.0)] * 7
     limits[2] = math.radians(10.0)
     robot = {
@@ -173,6 +173,7 @@ def test_one_yaml_change_reaches_both_nodes_and_the_simulated_robot(ros, tmp_pat
         msg.position[1] = 0.4  # joint 1 yaw: within joint 1's limit
         msg.velocity = [0.0] * 14
         # The planner commands nothing here (no path): this test is the only publisher.
+
         def at_target():
             msg.header.stamp = ros.node.get_clock().now().to_msg()
             commands.publish(msg)  # a command stream, as the planner's, until it is there

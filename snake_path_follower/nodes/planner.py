@@ -184,6 +184,8 @@ class Planner(Node):
     # ---------------------------------------------------------------- paths and steps
 
     def _on_path(self, msg):
+        if self._robot.defer_path(msg, self._on_path):
+            return  # a journal is being compared with the robot: the path waits for it
         self._path_received = time.perf_counter()
         try:
             points = path_message_points(msg, self._session.config.frame_id)
@@ -192,6 +194,7 @@ class Planner(Node):
             result = self._session.reject(str(error))
         except Exception as error:  # noqa: B902 - a bad path must never stop the node
             result = self._session.reject(f'path not usable: {type(error).__name__}: {error}')
+        self._robot.write_journal()
         if result.accepted:
             status = self._session.status()
             # Throttled: online planners re-send paths often; diagnostics count every one.
@@ -212,13 +215,13 @@ class Planner(Node):
     def _on_step(self):
         state = self._session.state
         command = self._session.step(emit=self._publish_command)
+        self._robot.write_journal()  # after the command: off its way, the step still known
         if command is not None and (
                 self._session.state != state
                 or time.monotonic() - self._diagnostics_sent >= STEP_REPORT_PERIOD):
             self._publish_diagnostics()
 
     def _publish_command(self, command):
-        self._robot.write_journal()  # before the command: a restart finds where it goes
         stamp = self.get_clock().now().to_msg()
         self._joint_publisher.publish(joint_state(
             _names(len(command.pitch)), interleave(command.pitch, command.yaw),

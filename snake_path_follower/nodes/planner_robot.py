@@ -74,7 +74,9 @@ class RobotLink:
         self.verdict = supervision.Verdict()
         self.journal = None
         self.journal_status = 'off (require_robot false)'
+        self.journal_note = ''  # what became of the journal found at start (kept for reports)
         self._pending = None  # a journal record waiting for the robot's pose
+        self._deferred = None  # (path message, handler) that came while one was pending
         self._written_version = None
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
@@ -105,13 +107,32 @@ class RobotLink:
                 self.journal_status = f'read: idle, nothing to restore ({self.journal.path})'
                 return
             self._pending = record
-            self._pending_replay = self._session.replay(record)
+            self._session.replay(record)  # refused now if it does not fit this planner
         except (JournalError, ValueError, KeyError, TypeError) as error:
             self._refuse(f'journal {self.journal.path} refused: {error}')
             return
         self.journal_status = (f'motion at feed {record["feed"]:.4f} m ({record["state"]}) '
                                'waiting for the robot to compare')
         self._node.get_logger().info(f'journal {self.journal.path}: {self.journal_status}')
+
+    def defer_path(self, msg, handler):
+        """
+        Keep a path that comes while a journal waits for the robot; True when kept.
+
+        The journal's motion comes first (a latched path would otherwise start a new motion
+        from the entry point with the body out); the last path kept is handed to `handler`
+        once the journal is restored (joined to its motion) or refused.
+        """
+        if self._pending is None:
+            return False
+        self._deferred = (msg, handler)
+        return True
+
+    def _hand_deferred(self):
+        deferred, self._deferred = self._deferred, None
+        if deferred is not None:
+            msg, handler = deferred
+            handler(msg)
 
     def _refuse(self, reason):
         self._pending = None
@@ -121,22 +142,44 @@ class RobotLink:
         except OSError as error:
             reason += f'; could not be set aside: {error}'
         self.journal_status = reason
+        self.journal_note = reason
         self._node.get_logger().error(
             reason + '. Nothing is restored; nothing moves while the measured pose does not '
             "agree with the planner's (see the README: recovery after a crash)")
 
     def _try_restore(self):
-        """With the robot known and agreeing with the journal: take the journal over."""
-        record, (follower, path, arrangement) = self._pending, self._pending_replay
-        planned = Pose(record['pitch'], record['yaw'], record['feed'])
-        disagreement = self.watch.disagreement(planned)
+        """
+        With the robot known: take the journal over if the measured pose is on its motion.
+
+        A robot whose planner died stops near the last command, which may be a step or two
+        beyond the journal (written just after each command) or between two steps (the
+        drives hold where their setpoint is). So the journal's motion is replayed to the
+        measured feed, if that is within two steps of the journal's, and every joint of
+        that arrangement must agree with the measured angles.
+        """
+        record = self._pending
+        measured = self.watch.measured
+        config = self._session.config
+        reach = 2.0 * config.feed_step + self.watch.feed_tolerance
+        pose = None
+        if abs(measured.feed - record['feed']) > reach:
+            disagreement = (f'measured feed {measured.feed:.4f} m is more than two steps from '
+                            f"the journal's {record['feed']:.4f} m")
+        else:
+            feed = min(max(measured.feed, 0.0), config.stroke)
+            follower, path, arrangement = self._session.replay(record, feed=feed)
+            disagreement = self.watch.disagreement(Pose(*self._session.replayed_pose(
+                arrangement)))
+            # Held where the robot is (not where the replay says, a few counts off), so that
+            # the restart moves nothing; the next step starts from there.
+            pose = self._session.held_pose(measured.pitch, measured.yaw, measured.feed)
         if disagreement:
             self._refuse(f'journal {self.journal.path} refused: it does not match the robot: '
                          + disagreement.replace("the planner's", "the journal's"))
             return
         self._pending = None
-        success, message = self._session.restore(record, follower, path, arrangement)
-        self.journal_status = message
+        success, message = self._session.restore(record, follower, path, arrangement, pose)
+        self.journal_status = self.journal_note = message
         if success:
             self._node.get_logger().warning(
                 f'{message}: nothing moves by itself; call ~/resume to go on along the path '
@@ -148,6 +191,8 @@ class RobotLink:
         """Write the journal when the session changed (before a command goes out, too)."""
         if self.journal is None or self._pending is not None:
             return
+        if self.verdict.reason and self._session.state == IDLE:
+            return  # an idle planner that cannot command has nothing a restart would need
         # The record first (the session's lock, re-entrant in the step thread), then the
         # file's lock: the other order could deadlock against a step emitting a command.
         record, version = self._session.journal_record()
@@ -170,12 +215,9 @@ class RobotLink:
     def _on_description(self, msg):
         before = self.watch.description_problem
         problem = self.watch.on_description(msg.data)
-        if problem != before:
-            if problem:
-                self._node.get_logger().error(f'{problem}: nothing moves')
-            else:
-                self._node.get_logger().info("robot description matches the hardware_bridge's")
-        self._check()
+        if problem != before and not problem:
+            self._node.get_logger().info("robot description matches the hardware_bridge's")
+        self._check()  # a problem is logged there, once, as the reason nothing moves
 
     def _on_joint_states(self, msg):
         self.watch.on_joint_states(list(msg.name), list(msg.position))
@@ -196,6 +238,8 @@ class RobotLink:
             status = self._session.status()
         planned = Pose(status['pitch'], status['yaw'], status['feed'])
         self._apply(self.watch.verdict(planned, check_pose=at_rest))
+        if self._pending is None:
+            self._hand_deferred()
         self.write_journal()
 
     def _apply(self, verdict):
@@ -229,5 +273,6 @@ class RobotLink:
             'robot': verdict.reason or 'ok',
             'measured_pose': supervision.format_pose(measured) if measured else '',
             'journal': self.journal_status,
+            'journal_at_start': self.journal_note,
         }
         return verdict.level, values

@@ -632,12 +632,13 @@ class PlannerSession:
                 'planning': {name: getattr(config, name) for name in self.JOURNAL_PLANNING},
             }, self._version
 
-    def replay(self, record):
+    def replay(self, record, feed=None):
         """
-        Rebuild the motion of a journal record: (follower, arrangement) at its feed.
+        Rebuild the motion of a journal record: (follower, path, arrangement) at a feed.
 
         The follower walks the recorded path (the traversed part and what is ahead) from the
-        entry point to the recorded feed, step by step as the motion did. Raises ValueError
+        entry point to `feed` (default the recorded one; e.g. the measured feed of a robot
+        that stopped between two steps), step by step as the motion did. Raises ValueError
         with the reason when the record does not fit this planner.
         """
         config = self._config
@@ -658,28 +659,41 @@ class PlannerSession:
             self._model, path, interpolation=config.interpolation,
             use_joint_limits=config.use_joint_limits, tolerance=config.iteration_tolerance,
             max_iterations=config.max_iterations)
-        target = float(record['feed'])
+        target = float(record['feed'] if feed is None else feed)
         arrangement = follower.arrangement
         while arrangement.base_displacement < target - 1e-12 and not follower.done:
             arrangement = follower.step(min(config.feed_step,
                                             target - arrangement.base_displacement))
         return follower, path, arrangement
 
-    def restore(self, record, follower, path, arrangement):
+    def replayed_pose(self, arrangement):
+        """Return the command pose (pitch, yaw, feed) of a replayed arrangement."""
+        return self.held_pose(arrangement.pitch, arrangement.yaw,
+                              arrangement.base_displacement)
+
+    def held_pose(self, pitch, yaw, feed):
+        """Return (pitch, yaw, feed) as a command may hold it: within the limits and stroke."""
+        pitch, yaw, _ = clamp_to_cone(pitch, yaw, np.asarray(self._config.joint_limits))
+        return pitch, yaw, float(np.clip(feed, 0.0, self._config.stroke))
+
+    def restore(self, record, follower, path, arrangement, pose=None):
         """
         Take over a replayed journal motion (state idle only): paused at the recorded pose.
 
-        Nothing moves until the operator calls resume (on along the path) or retract (home
-        along the traversed path); a motion that was done stays done.
+        pose: the (pitch, yaw, feed) to hold, default the record's. Nothing moves until the
+        operator calls resume (on along the path) or retract (home along the traversed path);
+        a motion that was done stays done.
         """
         with self._lock:
             if self._state != IDLE:
                 return False, f'not restored: the planner is {self._state}'
+            if pose is None:
+                pose = record['pitch'], record['yaw'], record['feed']
             self._follower = follower
             self._path = path
-            self._pitch = np.array(record['pitch'], dtype=float)
-            self._yaw = np.array(record['yaw'], dtype=float)
-            self._feed = float(record['feed'])
+            self._pitch = np.array(pose[0], dtype=float)
+            self._yaw = np.array(pose[1], dtype=float)
+            self._feed = float(pose[2])
             self._body = np.asarray(arrangement.points, dtype=float)
             self._tip_arc_length = float(arrangement.tip_arc_length)
             state, resume = record['state'], record['resume_state']

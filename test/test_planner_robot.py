@@ -1,0 +1,309 @@
+"""
+The planner knows where the robot is: installed planner and bridge (mock CAN) as processes.
+
+- planner and bridge with different link lengths: nothing moves, ERROR names the field;
+- joint_states stop (a robot that stops reporting): the planner pauses with ERROR "robot not
+  responding", commands nothing, and goes on when the robot reports again at its pose;
+- the bridge killed mid-motion: paused, ERROR; a new bridge (a simulated robot at home) does
+  not agree with the pose, so the planner stays paused and reports the measured pose;
+- the planner SIGKILLed mid-motion and started again: paused at the measured pose from its
+  journal, nothing moves by itself, ~/retract brings the body home along the traversed path;
+- a journal cut at a random byte: refused with the reason, kept aside, nothing moves.
+
+Judged on sequences of messages (no timing assertions): the deadlines are generous.
+"""
+
+import json
+import os
+import random
+import signal
+import threading
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Path
+import numpy as np
+import pytest
+from ros_support import installed_config, LATCHED_PATH, NodeProcess, wait_for
+from sensor_msgs.msg import JointState
+from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
+from snake_path_follower.robot_description import RobotDescription
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from test_planner_node import path_msg, s_bend_points
+
+DEADLINE = 40.0
+DEEP = 1000  # keep every command even when the test's executor falls behind
+STEP = 0.05  # s: a quick planner; the simulated robot keeps up with 5 mm every 50 ms
+NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
+
+
+@pytest.fixture(autouse=True)
+def udp_only(monkeypatch):
+    """
+    DDS over UDP loopback only, for this test process and the nodes it starts.
+
+    These tests SIGKILL nodes. Fast DDS's shared-memory transport does not recover from a
+    participant killed that way: the survivors stop receiving after a few seconds
+    (eProsima/Fast-DDS#5469; seen here: the bridge and this test's recordings went silent
+    while the restarted planner retracted). The rclpy context of the `ros` fixture is created
+    after this autouse fixture, so it takes the setting too.
+    """
+    monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+
+
+def planner_status(recording):
+    """Latest planner status as (level, values with 'message')."""
+    for msg in reversed(recording.messages):
+        for status in msg.status:
+            if status.name == 'planner: planner':
+                values = {kv.key: kv.value for kv in status.values}
+                values['message'] = status.message
+                return status.level, values
+    return None, {}
+
+
+def state(recording):
+    return planner_status(recording)[1].get('message')
+
+
+class Rig:
+    """Recordings of the topics between the planner and the bridge, and the processes."""
+
+    def __init__(self, ros, tmp_path):
+        self.ros = ros
+        self.journal = str(tmp_path / 'planner_journal.json')
+        self.commands = ros.record(JointState, 'joint_commands', DEEP)
+        self.feed = ros.record(JointState, 'feed_command', DEEP)
+        self.states = ros.record(JointState, 'joint_states', 100)
+        self.diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
+        self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
+        self.robot = installed_config('robot.yaml')
+        self.channel = f'robot_rig_{os.getpid()}_{id(self)}'
+        self._clients = {}
+
+    def bridge(self, **parameters):
+        return NodeProcess('hardware_bridge', [self.robot, installed_config('mock.yaml')],
+                           {'channel': self.channel, **parameters})
+
+    def planner(self, **parameters):
+        return NodeProcess('planner', [self.robot], {
+            'step_period': STEP, 'journal_path': self.journal, **parameters})
+
+    def wait_state(self, wanted, process):
+        wait_for(lambda: state(self.diagnostics) == wanted, DEADLINE,
+                 what=f'planner {wanted}\n{process.output()[-3000:]}')
+
+    def measured_feed(self):
+        return self.states.last().position[-1]
+
+    def call(self, name):
+        # One client per service, kept: destroying a client while the harness's executor
+        # spins stalled every subscription of this process here.
+        if name not in self._clients:
+            self._clients[name] = self.ros.node.create_client(Trigger, f'planner/{name}')
+        client = self._clients[name]
+        wait_for(client.service_is_ready, DEADLINE, what=f'service planner/{name}')
+        future = client.call_async(Trigger.Request())
+        wait_for(future.done, DEADLINE, what=f'response of planner/{name}')
+        return future.result()
+
+
+def error_lines(output, text):
+    return [line for line in output.splitlines() if line.startswith('[ERROR]') and text in line]
+
+
+def test_different_link_lengths_nothing_moves_error_names_the_field(ros, tmp_path):
+    rig = Rig(ros, tmp_path)
+    with rig.bridge(**{'robot.link_lengths': [0.2] * 6}) as bridge, rig.planner() as planner:
+        wait_for(lambda: 'link_lengths' in planner_status(rig.diagnostics)[1].get('robot', ''),
+                 DEADLINE, what=f'mismatch reported\n{planner.output()}{bridge.output()}')
+        rig.paths.publish(path_msg(s_bend_points()))
+        wait_for(lambda: planner_status(rig.diagnostics)[1].get('paths_accepted') == '1',
+                 DEADLINE, what='path accepted (and held)')
+        level, values = planner_status(rig.diagnostics)
+        assert level == DiagnosticStatus.ERROR and values['message'] == 'paused'
+        assert 'link_lengths (planner [0.185' in values['robot']
+        # A second of the bridge's measurements later: not one command has gone out.
+        count = len(rig.states)
+        wait_for(lambda: len(rig.states) >= count + 20, DEADLINE, what='20 joint_states')
+        assert len(rig.commands) == 0 and len(rig.feed) == 0
+        lines = error_lines(planner.output(), 'robot description differs')
+        assert len(lines) == 1 and 'link_lengths' in lines[0], planner.output()
+
+
+class FakeRobot:
+    """A robot in the test process: the bridge's description and joint_states of the commands."""
+
+    def __init__(self, ros, rig):
+        self.ros, self.rig = ros, rig
+        self.reporting = threading.Event()
+        self.reporting.set()
+        description = ros.publisher(String, 'robot_description', LATCHED_DESCRIPTION)
+        description.publish(String(data=RobotDescription.from_values({}).to_json()))
+        self._publisher = ros.publisher(JointState, 'joint_states')
+        self._timer = ros.node.create_timer(0.05, self._report)
+
+    def _report(self):
+        if not self.reporting.is_set():
+            return
+        command, feed = self.rig.commands.last(), self.rig.feed.last()
+        msg = JointState(name=NAMES + ['feed'])
+        msg.header.stamp = self.ros.node.get_clock().now().to_msg()
+        msg.position = (list(command.position) if command else [0.0] * 12) + [
+            feed.position[0] if feed else 0.0]
+        self._publisher.publish(msg)
+
+
+def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
+    rig = Rig(ros, tmp_path)
+    robot = FakeRobot(ros, rig)
+    with rig.planner() as planner:
+        wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok', DEADLINE,
+                 what=f'robot agrees\n{planner.output()}')
+        rig.paths.publish(path_msg(s_bend_points()))
+        wait_for(lambda: len(rig.feed) >= 20, DEADLINE, what='20 steps')
+        robot.reporting.clear()  # the robot goes silent
+        wait_for(lambda: state(rig.diagnostics) == 'paused', DEADLINE, what='paused')
+        level, values = planner_status(rig.diagnostics)
+        assert level == DiagnosticStatus.ERROR
+        assert values['robot'].startswith('robot not responding')
+        # Once paused, nothing more is commanded while the robot says nothing.
+        count = len(rig.feed)
+        wait_for(lambda: float(planner_status(rig.diagnostics)[1]['robot'].split('for ')[1]
+                               .split(' s')[0]) >= 1.5, DEADLINE, what='1.5 s of silence')
+        assert len(rig.feed) <= count + 1  # at most the step that was under way
+        assert len(error_lines(planner.output(), 'robot not responding')) == 1
+        robot.reporting.set()  # back, at the pose it was commanded
+        wait_for(lambda: state(rig.diagnostics) == 'following', DEADLINE, what='following')
+        rig.wait_state('done', planner)
+        feed = np.array([m.position[0] for m in rig.feed.messages])
+        assert np.all(np.diff(feed) >= -1e-12) and np.max(np.diff(feed)) <= 0.005 + 1e-9
+        assert 'robot reports and agrees: commanding again' in planner.output()
+
+
+def test_bridge_killed_mid_motion_pauses_and_a_new_robot_at_home_is_reported(ros, tmp_path):
+    rig = Rig(ros, tmp_path)
+    with rig.bridge() as bridge, rig.planner() as planner:
+        wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok', DEADLINE,
+                 what=f'robot agrees\n{planner.output()}{bridge.output()}')
+        rig.paths.publish(path_msg(s_bend_points()))
+        wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.05, DEADLINE,
+                 what='feed 0.05 m')
+        bridge.process.send_signal(signal.SIGKILL)
+        bridge.process.wait(DEADLINE)
+        wait_for(lambda: state(rig.diagnostics) == 'paused', DEADLINE, what='paused')
+        level, values = planner_status(rig.diagnostics)
+        assert level == DiagnosticStatus.ERROR and 'robot not responding' in values['robot']
+        held_feed = float(values['feed_m'])
+        with rig.bridge():
+            # A new simulated robot starts straight at feed 0: not where the body was.
+            wait_for(lambda: 'measured pose does not agree' in planner_status(
+                rig.diagnostics)[1].get('robot', ''), DEADLINE, what='disagreement reported')
+            level, values = planner_status(rig.diagnostics)
+            assert level == DiagnosticStatus.ERROR and values['message'] == 'paused'
+            assert f'planner {held_feed:.4f} m' in values['robot']
+            assert values['measured_pose'].startswith('feed 0.0000 m')
+            count = len(rig.feed)
+            wait_for(lambda: len(rig.states) >= 40, DEADLINE, what='joint_states of the new')
+            assert len(rig.feed) == count  # nothing is commanded to the new robot
+            assert not rig.call('resume').success
+
+
+def forward_at(commands, feeds, feed):
+    """Return the forward motion's joint command at `feed`, interpolated between steps."""
+    joints = np.array([m.position for m in commands])
+    return np.array([np.interp(feed, feeds, joints[:, k]) for k in range(joints.shape[1])])
+
+
+def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(ros, tmp_path):
+    rig = Rig(ros, tmp_path)
+    with rig.bridge() as bridge:
+        with rig.planner() as planner:
+            wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
+                     DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
+            rig.paths.publish(path_msg(s_bend_points()))
+            wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.2, DEADLINE,
+                     what='feed 0.2 m')
+            planner.process.send_signal(signal.SIGKILL)
+            planner.process.wait(DEADLINE)
+        wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
+        count = min(len(rig.commands), len(rig.feed))
+        forward = rig.commands.messages[:count]
+        forward_feed = np.array([m.position[0] for m in rig.feed.messages[:count]])
+        last_feed = forward_feed[-1]
+        # The bridge holds where its setpoint is when the commands stop (near the last).
+        start = len(rig.states)
+        wait_for(lambda: len(rig.states) >= start + 20, DEADLINE, what='robot holding')
+        held = rig.measured_feed()
+        assert abs(held - last_feed) <= 0.01
+        journal = json.load(open(rig.journal))['payload']
+        assert journal['state'] == 'following' and journal['path'] is not None
+        assert last_feed - 0.005 - 1e-9 <= journal['feed'] <= last_feed + 1e-9
+        rig.commands.clear()
+        rig.feed.clear()
+        rig.diagnostics.clear()
+        with rig.planner() as planner:
+            rig.wait_state('paused', planner)
+            assert 'restored from the journal: paused at feed' in planner.output()
+            level, values = planner_status(rig.diagnostics)
+            assert values['robot'] == 'ok' and values['paused_from'] == 'following'
+            # Paused at the measured pose (replayed along the journal's path to that feed).
+            assert float(values['feed_m']) == pytest.approx(held, abs=1e-5)
+            # Nothing moves by itself: the robot stays where it is for a second and more.
+            start = len(rig.states)
+            wait_for(lambda: len(rig.states) >= start + 25, DEADLINE, what='25 joint_states')
+            measured = np.array([m.position for m in rig.states.messages[start:]])
+            assert np.ptp(measured[:, -1]) < 1e-5 and abs(measured[-1, -1] - held) < 1e-5
+            assert np.max(np.ptp(measured[:, :-1], axis=0)) < 2e-3  # a few encoder counts
+            assert np.ptp([m.position[0] for m in rig.feed.messages]) == 0.0  # holds only
+            response = rig.call('retract')
+            assert response.success, response.message
+            rig.wait_state('idle', planner)
+            # Home within the feed tolerance: the bridge's interpolation runs on for half a
+            # step with the last command's velocity (about 1 mm here) before it holds.
+            wait_for(lambda: abs(rig.measured_feed()) <= 0.002, DEADLINE, what='robot home')
+            wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
+            # Home along the traversed path: every retraction command is the forward motion's
+            # at that feed (interpolated between its 5 mm steps).
+            back = [(np.array(j.position), f.position[0]) for j, f in
+                    zip(rig.commands.messages, rig.feed.messages) if f.position[0] < held - 1e-9]
+            assert len(back) >= 30 and back[-1][1] == 0.0
+            assert np.all(np.diff([f for _, f in back]) < 0)
+            worst = max(np.max(np.abs(joints - forward_at(forward, forward_feed, feed)))
+                        for joints, feed in back)
+            assert worst < 0.01, worst
+            assert planner.alive()
+
+
+def test_journal_cut_at_a_random_byte_is_refused_and_nothing_moves(ros, tmp_path):
+    rig = Rig(ros, tmp_path)
+    with rig.bridge() as bridge:
+        with rig.planner() as planner:
+            wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
+                     DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
+            rig.paths.publish(path_msg(s_bend_points()))
+            wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.1, DEADLINE,
+                     what='feed 0.1 m')
+            planner.process.send_signal(signal.SIGKILL)
+            planner.process.wait(DEADLINE)
+        data = open(rig.journal, 'rb').read()
+        cut = random.Random().randrange(len(data))
+        with open(rig.journal, 'wb') as stream:
+            stream.write(data[:cut])
+        rig.commands.clear()
+        rig.feed.clear()
+        rig.diagnostics.clear()
+        with rig.planner() as planner:
+            wait_for(lambda: 'refused' in planner_status(rig.diagnostics)[1].get(
+                'journal_at_start', ''), DEADLINE, what=f'journal refused (cut at {cut})')
+            values = planner_status(rig.diagnostics)[1]
+            assert 'corrupt journal' in values['journal_at_start'] or \
+                'not a planner journal' in values['journal_at_start'], values
+            assert os.path.exists(rig.journal + '.refused')  # kept for inspection
+            # Body out, no usable journal: the planner's pose (home) is not the robot's.
+            wait_for(lambda: 'measured pose does not agree' in planner_status(
+                rig.diagnostics)[1].get('robot', ''), DEADLINE, what='disagreement')
+            start = len(rig.states)
+            wait_for(lambda: len(rig.states) >= start + 20, DEADLINE, what='20 joint_states')
+            assert len(rig.commands) == 0 and len(rig.feed) == 0
+            assert error_lines(planner.output(), 'refused')
