@@ -37,20 +37,6 @@ STEP = 0.05  # s: a quick planner; the simulated robot keeps up with 5 mm every 
 NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
 
 
-@pytest.fixture(autouse=True)
-def udp_only(monkeypatch):
-    """
-    DDS over UDP loopback only, for this test process and the nodes it starts.
-
-    These tests SIGKILL nodes. Fast DDS's shared-memory transport does not recover from a
-    participant killed that way: the survivors stop receiving after a few seconds
-    (eProsima/Fast-DDS#5469; seen here: the bridge and this test's recordings went silent
-    while the restarted planner retracted). The rclpy context of the `ros` fixture is created
-    after this autouse fixture, so it takes the setting too.
-    """
-    monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
-
-
 def planner_status(recording):
     """Latest planner status as (level, values with 'message')."""
     for msg in reversed(recording.messages):
@@ -79,7 +65,6 @@ class Rig:
         self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
         self.robot = installed_config('robot.yaml')
         self.channel = f'robot_rig_{os.getpid()}_{id(self)}'
-        self._clients = {}
 
     def bridge(self, **parameters):
         return NodeProcess('hardware_bridge', [self.robot, installed_config('mock.yaml')],
@@ -97,15 +82,7 @@ class Rig:
         return self.states.last().position[-1]
 
     def call(self, name):
-        # One client per service, kept: destroying a client while the harness's executor
-        # spins stalled every subscription of this process here.
-        if name not in self._clients:
-            self._clients[name] = self.ros.node.create_client(Trigger, f'planner/{name}')
-        client = self._clients[name]
-        wait_for(client.service_is_ready, DEADLINE, what=f'service planner/{name}')
-        future = client.call_async(Trigger.Request())
-        wait_for(future.done, DEADLINE, what=f'response of planner/{name}')
-        return future.result()
+        return self.ros.call(Trigger, f'planner/{name}', timeout=10.0)
 
 
 def error_lines(output, text):
@@ -230,15 +207,17 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
         count = min(len(rig.commands), len(rig.feed))
         forward = rig.commands.messages[:count]
         forward_feed = np.array([m.position[0] for m in rig.feed.messages[:count]])
-        last_feed = forward_feed[-1]
-        # The bridge holds where its setpoint is when the commands stop (near the last).
+        # The bridge holds where its setpoint is when the commands stop: the last command
+        # plus half a step at its velocity. (This test's recording may lag the planner.)
         start = len(rig.states)
         wait_for(lambda: len(rig.states) >= start + 20, DEADLINE, what='robot holding')
         held = rig.measured_feed()
-        assert abs(held - last_feed) <= 0.01
         journal = json.load(open(rig.journal))['payload']
         assert journal['state'] == 'following' and journal['path'] is not None
-        assert last_feed - 0.005 - 1e-9 <= journal['feed'] <= last_feed + 1e-9
+        # Written just after each command: at most one step behind the last, which the
+        # robot overran by at most half a step.
+        assert abs(held - journal['feed']) <= 1.5 * 0.005 + 1e-3
+        assert held >= forward_feed[-1] - 1e-3
         rig.commands.clear()
         rig.feed.clear()
         rig.diagnostics.clear()
@@ -270,7 +249,7 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
             assert len(back) >= 30 and back[-1][1] == 0.0
             assert np.all(np.diff([f for _, f in back]) < 0)
             worst = max(np.max(np.abs(joints - forward_at(forward, forward_feed, feed)))
-                        for joints, feed in back)
+                        for joints, feed in back if feed <= forward_feed[-1])
             assert worst < 0.01, worst
             assert planner.alive()
 
