@@ -10,23 +10,19 @@ default loop: gain 2 /s, bound 0.1 rad, delay 0.03 s):
   cable target leaves the travel or steps faster than the cable speed limit.
 The simulated plant below is the mock robot's physics (first-order drive lag, inverse cable
 model of the stretched lengths, encoders every 5th period) in simulated time; the last test
-runs the DriveMaster against the MockRobot on a virtual bus.
+runs the DriveMaster against the MockRobot on a virtual bus, SYNC by SYNC in simulated time.
 """
 
 import math
 import struct
-import threading
-import time
 
+from can_rig import SteppedRig
 import numpy as np
 import pytest
-
-from ros_support import wait_for
 from snake_path_follower.core.kinematics import bending_of as bending
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
 from snake_path_follower.hardware.joint_loop import JointLoop
 from snake_path_follower.hardware.setpoints import SetpointGenerator
-from test_can_protocol import Rig
 
 # A pose with every joint bent in pitch and yaw (max bend 0.32 rad, within the 30 deg cone).
 POSE = np.zeros(12)
@@ -225,52 +221,43 @@ def test_on_the_bus_the_loop_brings_the_mock_within_two_percent():
     """On the bus (DriveMaster, MockRobot), stretch 0.1: open loop 10 % short, closed < 2 %."""
     results = {}
     for closed in (False, True):
-        rig = Rig(mock_cable_elasticity=0.1, closed_loop=closed)
-        done = threading.Event()
-
-        def planner():  # the planner's 0.2 s step period, paced by deadlines
-            start, k = time.monotonic(), 0
-            while not done.is_set():
-                rig.generator.command_joints(POSE, np.zeros(12))
-                k += 1
-                done.wait(max(0.0, start + 0.2 * k - time.monotonic()))
-        thread = threading.Thread(target=planner)
+        rig = SteppedRig(mock_cable_elasticity=0.1, closed_loop=closed)
         try:
-            rig.master.enable(True)
-            wait_for(rig.enabled, 2.0, what='enabled')
-            start = time.monotonic()
-            thread.start()
+            rig.enable()
+            start = rig.sim()
 
             def error():
                 return relative_error(POSE, rig.master.snapshot().joint_positions)
+
+            def run(seconds, until=None):
+                """Send the planner's 0.2 s command stream; return the seconds until `until`."""
+                for k in range(int(round(seconds / 0.2))):
+                    if until is not None and until():
+                        return 0.2 * k
+                    rig.generator.command_joints(POSE, np.zeros(12), now=rig.sim())
+                    rig.sync(20)
+                if until is not None:
+                    raise AssertionError(f'not within {seconds} s of simulated time')
+                return seconds
             if closed:
-                wait_for(lambda: error() < 0.02, 8.0, what='closed loop: error < 2 % of the bend')
-                within = time.monotonic() - start
-                reached = rig.master.snapshot().sample_time
-                wait_for(lambda: rig.master.snapshot().sample_time > reached + 2.0, 4.0,
-                         what='2 s more of encoder samples')
+                settle = run(8.0, until=lambda: error() < 0.02)  # error < 2 % of the bend
+                run(2.0)
                 assert error() < 0.02  # and stays there (settled: about 0.2 %)
             else:
-                wait_for(lambda: 0.09 <= error() <= 0.11, 5.0,
-                         what='open loop: joints about 10 % short')
-                reached = rig.master.snapshot().sample_time
-                wait_for(lambda: rig.master.snapshot().sample_time > reached + 0.5, 2.0,
-                         what='0.5 s more of encoder samples')
-                assert 0.09 <= error() <= 0.11  # settled there, not passing through
-            results[closed] = (error(), within if closed else None,
+                run(2.0)
+                assert 0.09 <= error() <= 0.11  # about 10 % short, settled there
+                run(0.6)
+                assert 0.09 <= error() <= 0.11
+            results[closed] = (error(), settle if closed else None,
                                rig.master.snapshot().setpoints['closed_loop'])
-            drives = rig.config.drives[:-1]
-            for drive in drives:
+            step = rig.config.max_cable_speed * rig.config.control_period \
+                * rig.config.servo_scalings()[0].counts_per_metre
+            for drive in rig.config.drives[:-1]:
                 targets = [struct.unpack('<Hl', data)[1]
                            for _, data in rig.recorder.of(drive.rpdo_cob_id, start)]
                 assert min(targets) >= drive.min_counts and max(targets) <= drive.max_counts
-                step = rig.config.max_cable_speed * rig.config.control_period \
-                    * rig.config.servo_scalings()[0].counts_per_metre
                 assert np.max(np.abs(np.diff(targets))) <= step + 1
         finally:
-            done.set()
-            if thread.is_alive():
-                thread.join()
             rig.close()
     error, settle, status = results[True]
     assert status['max_correction'] <= rig.config.closed_loop_max_correction

@@ -94,9 +94,19 @@ class Snapshot:
 class DriveMaster:
     """Owns a canopen.Network on a python-can bus; runs SYNC, the state machine and setpoints."""
 
-    def __init__(self, config, generator, bus=None, logger=None):
-        """Use `bus` if given (e.g. a virtual bus), else create one from the config on start."""
+    def __init__(self, config, generator, bus=None, logger=None, clock=time.monotonic,
+                 sync_producer=True):
+        """
+        Use `bus` if given (e.g. a virtual bus), else create one from the config on start.
+
+        `clock` (monotonic seconds) times everything the master decides by: frame arrivals,
+        timeouts, setpoint samples. `sync_producer` False leaves the SYNC to someone else on
+        the bus (another master, or a test that steps simulated time SYNC by SYNC with its own
+        clock): the control cycle is paced by the drives' answers either way.
+        """
         self.config = config
+        self._clock = clock
+        self._sync_producer = sync_producer
         self.generator = generator
         self.log = logger or LOG
         self._bus = bus
@@ -105,7 +115,10 @@ class DriveMaster:
         self._lock = threading.Lock()  # state handed over by the Notifier thread
         self._control_lock = threading.Lock()  # one control cycle / zeroing at a time
         self._stop = threading.Event()
-        self._tpdo_event = threading.Event()
+        # Control cycle pacing: the pacing drive's TPDO answers a SYNC (see _run).
+        self._answers = threading.Condition()
+        self._answered = 0
+        self._pacing = int(np.argmax([d.tpdo_cob_id for d in config.drives]))
         self._thread = None
         self._goal = ol.GOAL_DISABLED
         self._fault_reset_armed = False
@@ -168,8 +181,9 @@ class DriveMaster:
             self._configure(self.encoders[i],
                             lambda node, e=encoder: self._configure_encoder(node, e))
         self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START, 0]))
-        self._started_at = time.monotonic()
-        self._start_sync()
+        self._started_at = self._clock()
+        if self._sync_producer:
+            self._start_sync()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name='drive_master', daemon=True)
         self._thread.start()
@@ -179,7 +193,8 @@ class DriveMaster:
         if self._thread is not None:
             self._goal = ol.GOAL_DISABLED
             self._stop.set()
-            self._tpdo_event.set()
+            with self._answers:
+                self._answers.notify_all()
             self._thread.join(timeout=2.0)
             self._thread = None
             for i, drive in enumerate(self.config.drives):
@@ -296,17 +311,20 @@ class DriveMaster:
         if len(data) < ol.DRIVE_TPDO.size:
             return
         statusword, position = ol.DRIVE_TPDO.unpack_from(data)
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             status.previous_position, status.previous_pdo_time = status.position, status.pdo_time
             status.statusword, status.position, status.pdo_time = statusword, position, now
-        self._tpdo_event.set()  # wakes the control thread: a SYNC was answered
+        if status is self.drives[self._pacing]:
+            with self._answers:  # a SYNC was answered: wake the control thread
+                self._answered += 1
+                self._answers.notify()
 
     def _on_encoder_tpdo(self, status, data):
         if len(data) < ol.ENCODER_TPDO.size:
             return
         pitch, yaw = ol.ENCODER_TPDO.unpack_from(data)
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             status.previous_pitch, status.previous_yaw = status.pitch, status.yaw
             status.previous_pdo_time = status.pdo_time
@@ -316,7 +334,7 @@ class DriveMaster:
         if not data:
             return
         with self._lock:
-            status.heartbeat_time = time.monotonic()
+            status.heartbeat_time = self._clock()
             status.nmt_state = data[0] & 0x7F
 
     def _on_emcy(self, status, data):
@@ -325,7 +343,7 @@ class DriveMaster:
         code, = struct.unpack_from('<H', data)
         with self._lock:
             status.emcy_code = code
-            status.emcy_time = time.monotonic()
+            status.emcy_time = self._clock()
 
     # --- control thread ------------------------------------------------------------------
     def _start_sync(self):
@@ -333,6 +351,8 @@ class DriveMaster:
         self._sync_running = True
 
     def _check_sync(self):
+        if not self._sync_producer:
+            return
         task = getattr(self.network.sync._task, '_task', None)
         stopped = getattr(task, 'stopped', False)
         if stopped:
@@ -345,30 +365,46 @@ class DriveMaster:
 
     def _run(self):
         """
-        One cycle per SYNC: triggered by the first drive TPDO that answers a SYNC.
+        One control cycle per SYNC, paced by the pacing drive's TPDO that answers it.
 
         SYNC -> TPDOs in -> setpoints -> RPDOs out before the next SYNC, so every drive gets
         exactly one target per SYNC period (a free-running Python clock would drift against the
         SYNC and sometimes send two targets in one period and none in the next, which the
-        drives turn into velocity ripple). TPDOs of the same SYNC are ignored for half a period
-        after a cycle; without any TPDO (no drive answering) the loop runs every 1.5 periods.
+        drives turn into velocity ripple). The pacing drive is the one with the highest COB-ID
+        (its TPDO loses arbitration to the others', so when it arrives the whole SYNC's drive
+        answers are in); it answers once per SYNC, so counting its answers needs no time
+        window. A cycle that ran late finds the next answer already counted and runs at once,
+        once, for the newest SYNC. When the pacing drive is silent for 1.5 periods (by the
+        master's clock) the cycle runs anyway and the drive answering most recently paces.
         """
         period = self.config.control_period
-        last = time.monotonic()
+        handled = 0
+        last = self._clock()
         while not self._stop.is_set():
-            self._tpdo_event.wait(max(0.0, last + 1.5 * period - time.monotonic()))
+            with self._answers:
+                self._answers.wait_for(lambda: self._answered > handled or self._stop.is_set(),
+                                       timeout=0.5 * period)
+                answered = self._answered > handled
+                handled = self._answered
             if self._stop.is_set():
                 break
-            last = time.monotonic()
+            now = self._clock()
+            if not answered:
+                if now - last < 1.5 * period:
+                    continue
+                self._choose_pacing_drive()
+            last = now
             try:
                 with self._control_lock:
-                    self._cycle(last)
+                    self._cycle(now)
             except Exception:  # noqa: B902 - the control loop must survive anything
                 self.log.exception('control cycle failed; holding')
-            holdoff = last + 0.5 * period - time.monotonic()
-            if holdoff > 0:
-                self._stop.wait(holdoff)
-            self._tpdo_event.clear()
+
+    def _choose_pacing_drive(self):
+        with self._lock:
+            times = [d.pdo_time if d.pdo_time is not None else -np.inf for d in self.drives]
+        if np.isfinite(max(times)):
+            self._pacing = int(np.argmax(times))
 
     def _cycle(self, now):
         self.cycles += 1
@@ -457,16 +493,16 @@ class DriveMaster:
         Cycles start when the TPDOs arrive, which jitters by milliseconds; the drives apply
         the targets at the (kernel-timed) SYNC. Sampling the trajectory at cycle times would
         turn that jitter into velocity ripple (3 ms in 10 ms = 30 %), so the sample time
-        advances by whole SYNC periods, re-anchored when it is more than a period off.
+        advances by whole SYNC periods, at least one per cycle: it never goes back, so the
+        targets never step backwards along a trajectory that goes forwards. After a long gap
+        (a hold, a stalled process) it is re-anchored at `now`.
         """
         period = self.config.control_period
         previous = self._sample_time
-        if previous is None or abs(now - previous) > 10 * period:
+        if previous is None or now - previous > 10 * period:
             sample = now
         else:
             sample = previous + max(1, round((now - previous) / period)) * period
-            if abs(sample - now) > period:
-                sample = now
         self._sample_time = sample
         return sample
 
@@ -496,7 +532,7 @@ class DriveMaster:
     def _send_error(self, text):
         self._send_errors += 1
         self._last_send_error = text
-        now = time.monotonic()
+        now = self._clock()
         if now - self._last_error_log > 1.0:
             self._last_error_log = now
             self.log.error('CAN send failed (%d so far, retrying): %s', self._send_errors, text)
@@ -553,7 +589,7 @@ class DriveMaster:
     # --- snapshots -----------------------------------------------------------------------
     def snapshot(self):
         """Copy of the master's view: node health, measured joints and feed, hold reason."""
-        now = time.monotonic()
+        now = self._clock()
         n = len(self.encoders)
         encoder_period = self.config.control_period * int(self.config.encoder_sync_divider)
         with self._lock:
