@@ -26,6 +26,7 @@ setup(
         'console_scripts': [
             'planner = snake_path_follower.nodes.planner:main',
             'hardware_bridge = snake_path_follower.nodes.hardware_bridge:main',
+            'mock_robot = snake_path_follower.nodes.mock_robot:main',
             'path_publisher = snake_path_follower.nodes.path_publisher:main',
             'demo = snake_path_follower.demo:main',
             'reproduce = snake_path_follower.reproduce:main',

@@ -3,9 +3,9 @@
 # Object layout and scaling: snake_path_follower/hardware/object_layout.py.
 hardware_bridge:
   ros__parameters:
-    mock: false  # simulate the drives and encoders on the bus (python-can virtual)
-    interface: socketcan  # python-can interface (socketcan on the robot, virtual in mock)
+    interface: socketcan  # python-can interface: socketcan on the robot (config/mock.yaml: udp_multicast)
     channel: can0  # python-can channel
+    udp_port: 43113  # udp_multicast only: UDP port of the simulated bus
     bitrate: 1000000  # CAN bit rate (bit/s); used where the interface sets it
     control_period: 0.01  # SYNC and setpoint period (s); 0x60C2 of every drive is set to it
     heartbeat_period: 0.05  # producer heartbeat time written to 0x1017 of every node (s)
@@ -47,8 +47,5 @@ hardware_bridge:
     closed_loop_gain: 2.0  # closed loop: integral gain (1/s; time constant = 1/gain)
     closed_loop_max_correction: 0.1  # closed loop: bound of each pitch/yaw correction (rad)
     closed_loop_delay: 0.03  # closed loop: setpoint-to-encoder delay (drive lag + 1 SYNC, s)
-    mock_lag: 0.02  # mock: time constant of a drive following its setpoint (s)
-    mock_speed_factor: 2.0  # mock: drive speed limit as a multiple of the command limits
-    mock_cable_elasticity: 0.0  # mock: fraction of every length change lost to stretch
     joint_states_period: 0.05  # s, period of joint_states
     diagnostics_period: 0.5  # s, diagnostics also go out at once on every change

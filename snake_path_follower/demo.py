@@ -1,7 +1,8 @@
 """
 The main job: the real planner and hardware bridge (mock CAN) follow a path, with plots.
 
-Starts `planner`, `hardware_bridge` (config/mock.yaml) and `path_publisher` as separate
+Starts `mock_robot` (the simulated drives and encoders), `hardware_bridge` (config/mock.yaml:
+on a udp_multicast CAN bus to the simulated robot), `planner` and `path_publisher` as separate
 processes from the installed executables with their installed YAML files, records what comes
 back over the topics, shows progress, stops every process it started, prints a summary and
 writes plots and summary.json. Exit status 0 only when the planner reached done within limits.
@@ -24,7 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
-from snake_path_follower.node_processes import installed_config, NodeProcess
+from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
 import yaml
@@ -145,22 +146,39 @@ def planner_geometry():
 
 def sped_up_robot(speedup):
     """
-    Bridge parameters for a simulated robot that runs `speedup` times faster than real time.
+    Parameters for a simulated robot (and its bridge) that run `speedup` times faster.
 
     Speeding the planner up alone would ask the simulated drives for more than their speed
     limits allow, and the demo would show the clamping instead of the path following. The
     simulated robot's time runs faster too: speed limits up, drive lag down, by the same factor.
+    Both processes get the same values, so bridge and simulation agree on the limits.
     """
     if speedup == 1.0:
         return {}
+    with open(installed_config('hardware_bridge.yaml')) as stream:
+        robot = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
     with open(installed_config('mock.yaml')) as stream:
-        parameters = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
+        mock = yaml.safe_load(stream)['mock_robot']['ros__parameters']
     return {
-        'max_cable_speed': parameters['max_cable_speed'] * speedup,
-        'max_feed_speed': parameters['max_feed_speed'] * speedup,
-        'mock_lag': parameters['mock_lag'] / speedup,
-        'step_period': parameters['step_period'] / speedup,
+        'max_cable_speed': robot['max_cable_speed'] * speedup,
+        'max_feed_speed': robot['max_feed_speed'] * speedup,
+        'mock_lag': mock['mock_lag'] / speedup,
+        'step_period': robot['step_period'] / speedup,
     }
+
+
+def simulated_robot(speedup):
+    """Start the simulated robot and the bridge, two processes on a CAN bus of their own."""
+    parameters = {**sped_up_robot(speedup), **private_bus()}
+    robot = NodeProcess('mock_robot', [installed_config('mock.yaml')], parameters)
+    try:
+        robot.wait_for_output('simulating', 60.0)
+    except RuntimeError:
+        robot.close()
+        raise
+    bridge = NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
+                                             installed_config('mock.yaml')], parameters)
+    return [robot, bridge]
 
 
 def run(args):
@@ -188,8 +206,7 @@ def run(args):
     reached_done = came_up = False
     motion_start = start
     try:
-        processes.append(NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
-                                     sped_up_robot(args.speedup)))
+        processes += simulated_robot(args.speedup)
         processes.append(NodeProcess('planner', [installed_config('planner.yaml')],
                                      {'step_period': step_period}))
         # The path goes out only once both nodes are up and this recorder hears them, so
@@ -201,7 +218,7 @@ def run(args):
                 'path_publisher', [installed_config('path_publisher.yaml')],
                 publisher_parameters))
             print(f'demo: following {label} ({path_length:.3f} m), one step every '
-                  f'{step_period * 1e3:.0f} ms, bridge in mock-CAN mode')
+                  f'{step_period * 1e3:.0f} ms, simulated robot in its own process')
             reached_done = wait_until_finished(recorder, processes, timeout, args.quiet)
     except KeyboardInterrupt:
         print('\ndemo: interrupted')

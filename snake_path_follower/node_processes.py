@@ -7,8 +7,10 @@ index, so it also works where only the install space is on AMENT_PREFIX_PATH.
 
 import os
 import signal
+import socket
 import subprocess
 import tempfile
+import time
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
@@ -29,6 +31,18 @@ def installed_config(name):
     if not os.path.isfile(path):
         raise FileNotFoundError(f'{path} is not installed')
     return path
+
+
+def private_bus():
+    """
+    Parameters of a udp_multicast CAN bus of its own, for a mock_robot and its bridge.
+
+    config/mock.yaml names the group and a default port; runs side by side (tests, a demo,
+    a benchmark) each need a port of their own (see hardware/can_bus.py): a free one.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(('', 0))
+        return {'udp_port': probe.getsockname()[1]}
 
 
 def ros_arg_value(value):
@@ -74,6 +88,19 @@ class NodeProcess:
 
     def alive(self):
         return self.process.poll() is None
+
+    def wait_for_output(self, text, timeout):
+        """Wait until the process printed `text`; raise RuntimeError (with its output) if not."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            output = self.output()
+            if text in output:
+                return
+            if not self.alive():
+                break
+            time.sleep(0.05)
+        raise RuntimeError(f'{self.name} did not print {text!r} within {timeout:g} s:\n'
+                           + self.output())
 
     def peak_rss_mb(self):
         """Return the process's peak resident memory (VmHWM) in MB, None once it is gone."""

@@ -194,10 +194,10 @@ def test_suite_json_has_every_field(tmp_path, capsys):
     assert scaling['points_spread'] >= 1.0
     ros = results['ros_loop']
     assert ros['skipped'] == '--skip-ros'
-    for key in ('path_latency', 'planner_compute', 'joint_states', 'can', 'peak_rss_mb'):
+    for key in ('path_latency', 'planner_compute', 'joint_states', 'cpu', 'can', 'peak_rss_mb'):
         assert key in ros
     names = [t['name'] for t in results['targets']]
-    assert len(names) == 10   # two SQP variants: a speed-up and an accuracy row each
+    assert len(names) == 11   # two SQP variants: a speed-up and an accuracy row each
     # The targets (vs the paper's formulation) come first and say so.
     assert "the issue's target" in results['targets'][1]['target']
     assert 'paper' in results['targets'][1]['name']

@@ -11,6 +11,8 @@ import numpy as np
 from rclpy.parameter import Parameter
 from ros_support import wait_for
 from sensor_msgs.msg import JointState
+from snake_path_follower.hardware.bus_config import BusConfig
+from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.nodes.hardware_bridge import HardwareBridge
 
 NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
@@ -28,10 +30,10 @@ def bridge_status(recording):
 def test_closed_loop_in_the_bridge_removes_the_stretch_and_reports_the_correction(ros):
     states = ros.record(JointState, 'joint_states')
     diagnostics = ros.record(DiagnosticArray, 'diagnostics')
-    params = {'mock': True, 'interface': 'virtual', 'channel': 'bridge_joint_loop',
-              'auto_enable': True, 'mock_cable_elasticity': 0.1, 'closed_loop': True}
+    params = {'interface': 'virtual', 'channel': 'bridge_joint_loop', 'closed_loop': True}
+    robot = MockRobot(BusConfig.from_dict({**params, 'mock_cable_elasticity': 0.1})).start()
     bridge = HardwareBridge(context=ros.context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in params.items()])
+        Parameter(k, value=v) for k, v in {**params, 'auto_enable': True}.items()])
     ros.add_node(bridge)
     commands = ros.publisher(JointState, 'joint_commands')
     try:
@@ -64,3 +66,4 @@ def test_closed_loop_in_the_bridge_removes_the_stretch_and_reports_the_correctio
     finally:
         ros.executor.remove_node(bridge)
         bridge.destroy_node()
+        robot.stop()

@@ -18,7 +18,8 @@ from catkin_pkg.package import parse_package
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGE = 'snake_path_follower'
-EXECUTABLES = {'planner', 'hardware_bridge', 'path_publisher', 'demo', 'reproduce', 'bench'}
+EXECUTABLES = {'planner', 'hardware_bridge', 'mock_robot', 'path_publisher', 'demo', 'reproduce',
+               'bench'}
 
 
 def console_scripts():

@@ -85,6 +85,8 @@ def evaluate_targets(results):
         _get(ros, 'joint_states', 'p99_jitter_ms'), 'ms', lambda v: v <= 5.0)
     add('Path -> first joint_commands latency, worst of the trials', '<= 20 ms',
         _get(ros, 'path_latency', 'max_ms'), 'ms', lambda v: v <= 20.0)
+    add('bridge CPU while following, % of one core (simulated robot in its own process)',
+        '<= 15 %', _get(ros, 'cpu', 'bridge_following_percent'), '%', lambda v: v <= 15.0)
     return targets
 
 
@@ -192,9 +194,20 @@ def render(results):
             rows.append(['CAN frames per control cycle', can.get('frames_per_cycle'), None,
                          f"bus load {_cell(can.get('bus_load_percent'))} % at 1 Mbit/s "
                          f"({can.get('source')})"])
+            cpu = ros.get('cpu', {})
+            calibration = ('calibration: 10M-iteration Python loop '
+                           f"{_cell(cpu.get('calibration_s'))} s")
+            rows.append(['bridge CPU, % of one core (idle / following)',
+                         cpu.get('bridge_idle_percent'), cpu.get('bridge_following_percent'),
+                         f'19 drives + 6 encoders at 100 Hz, {calibration}'])
+            rows.append(['simulated robot CPU, % of one core (idle / following)',
+                         cpu.get('mock_robot_idle_percent'),
+                         cpu.get('mock_robot_following_percent'),
+                         'mock_robot, a process of its own on the same udp_multicast bus'])
             rss = ros.get('peak_rss_mb', {})
             rows.append(['peak RSS planner / bridge (MB)', rss.get('planner'),
-                         rss.get('hardware_bridge'), ''])
+                         rss.get('hardware_bridge'),
+                         f"simulated robot {_cell(rss.get('mock_robot'))} MB"])
             parts.append(table('ROS loop (real nodes, mock hardware)',
                                ['figure', 'median / mean', 'p95 / p99 / max', 'notes'], rows))
     targets = results.get('targets', [])

@@ -8,14 +8,17 @@ The ROS loop, measured on the real nodes in mock mode.
                       (compute_time_ms / max_compute_time_ms)
     joint_states      period of the bridge's joint_states (arrival times here) over
                       `duration_s`: mean, p99, and p99 of |period - nominal|
+    cpu               share of one core used by the bridge and by the simulated robot (each a
+                      process of its own, /proc times), idle (enabled, no path) and while
+                      following the S-bend, with the machine's calibration beside them
     can               frames per control cycle and bus load at 1 Mbit/s: the bridge's own
-                      DriveMaster and MockRobot (the classes the node runs) on a virtual bus of
-                      this process, every frame counted by a listener on that bus (frames on a
-                      virtual bus of another process cannot be seen from outside it)
-    peak_rss_mb       VmHWM of the planner and bridge processes (/proc), at the end
+                      DriveMaster and MockRobot (the classes the nodes run) on a virtual bus of
+                      this process, every frame counted by a listener on that bus
+    peak_rss_mb       VmHWM of the planner, bridge and simulated robot processes (/proc)
 
-The nodes are started as `ros2 run` would (installed executables), or, where the package is
-not installed, as `python -m snake_path_follower.nodes.<name>` from this checkout.
+The nodes are started as `ros2 run` would (installed executables): `mock_robot` and
+`hardware_bridge` on a udp_multicast CAN bus of their own (config/mock.yaml, a free port), as
+in `make demo`.
 """
 
 import gc
@@ -45,7 +48,10 @@ def empty_result(reason):
                          'max_jitter_ms': None, 'duration_s': None, 'samples': 0},
         'can': {'frames_per_cycle': None, 'bus_load_percent': None,
                 'bus_load_percent_worst_stuffing': None, 'cycles': 0, 'source': None},
-        'peak_rss_mb': {'planner': None, 'hardware_bridge': None},
+        'cpu': {'bridge_idle_percent': None, 'bridge_following_percent': None,
+                'mock_robot_idle_percent': None, 'mock_robot_following_percent': None,
+                'calibration_s': None, 'source': None},
+        'peak_rss_mb': {'planner': None, 'hardware_bridge': None, 'mock_robot': None},
     }
 
 
@@ -83,14 +89,14 @@ def measure_can(duration_s):
     from snake_path_follower.hardware.setpoints import SetpointGenerator
     import yaml
 
-    with open(config_path('mock.yaml'), encoding='utf-8') as stream:
+    with open(config_path('hardware_bridge.yaml'), encoding='utf-8') as stream:
         params = yaml.safe_load(stream)['hardware_bridge']['ros__parameters']
     values = {key: value for key, value in params.items() if key in DEFAULTS}
-    values['channel'] = f'bench_can_{os.getpid()}'
+    values.update(interface='virtual', channel=f'bench_can_{os.getpid()}')
     config = BusConfig.from_dict(values)
     listener = can.Bus(interface='virtual', channel=values['channel'],
                        receive_own_messages=False)
-    mock = MockRobot(config, channel=values['channel'], interface='virtual').start()
+    mock = MockRobot(config).start()
     master = DriveMaster(config, SetpointGenerator(config))
     frames = []
     try:
@@ -185,7 +191,7 @@ def _measure_nodes(duration_s, latency_trials):
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from snake_path_follower.core import scenarios
-    from snake_path_follower.node_processes import installed_config, NodeProcess
+    from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
     from snake_path_follower.nodes.path_publisher import path_message
     from snake_path_follower.nodes.qos import LATCHED_PATH
 
@@ -244,8 +250,13 @@ def _measure_nodes(duration_s, latency_trials):
     spinner.start()
     points = np.asarray(scenarios.s_bend().resample(0.005).points)
     try:
+        bus = private_bus()
+        processes['mock_robot'] = NodeProcess(
+            'mock_robot', [installed_config('mock.yaml')], bus, env=env)
+        processes['mock_robot'].wait_for_output('simulating', 60.0)
         processes['hardware_bridge'] = NodeProcess(
-            'hardware_bridge', [installed_config('mock.yaml')], env=env)
+            'hardware_bridge', [installed_config('hardware_bridge.yaml'),
+                                installed_config('mock.yaml')], bus, env=env)
         processes['planner'] = NodeProcess(
             'planner', [installed_config('planner.yaml')], env=env)
         for process in processes.values():
@@ -255,6 +266,8 @@ def _measure_nodes(duration_s, latency_trials):
         _wait(lambda: len(states) >= 5, 30.0, 'joint_states from the bridge')
         _wait(lambda: reset.service_is_ready()
               and path_publisher.get_subscription_count() > 0, 30.0, 'the planner')
+        time.sleep(1.0)  # past the start-up (SDO configuration, enabling)
+        idle = _cpu_shares(processes, ('hardware_bridge', 'mock_robot'), min(10.0, duration_s))
 
         latencies = []
         inside = []
@@ -286,7 +299,7 @@ def _measure_nodes(duration_s, latency_trials):
             first_state = len(states)
         path_publisher.publish(
             path_message(points, 'snake_base', node.get_clock().now().to_msg()))
-        time.sleep(duration_s)
+        following = _cpu_shares(processes, ('hardware_bridge', 'mock_robot'), duration_s)
         with lock:
             recorded = states[first_state:]
             compute = list(compute_ms)
@@ -320,8 +333,43 @@ def _measure_nodes(duration_s, latency_trials):
         },
         'joint_states': _period_figures(periods, nominal_ms, duration_s, len(recorded),
                                         stamp_periods),
+        'cpu': {
+            'bridge_idle_percent': idle['hardware_bridge'],
+            'bridge_following_percent': following['hardware_bridge'],
+            'mock_robot_idle_percent': idle['mock_robot'],
+            'mock_robot_following_percent': following['mock_robot'],
+            'calibration_s': calibration_loop_s(),
+            'source': '/proc user + system time of each process; idle = enabled, no path; '
+                      'following = the S-bend at 0.2 s steps; udp_multicast bus',
+        },
         'peak_rss_mb': rss,
     }
+
+
+def _process_seconds(pid):
+    """User + system CPU seconds of a process so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+        fields = stream.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _cpu_shares(processes, names, duration_s):
+    """Percent of one core each named process used over the next `duration_s` seconds."""
+    before = {name: _process_seconds(processes[name].pid) for name in names}
+    started = time.monotonic()
+    time.sleep(duration_s)
+    elapsed = time.monotonic() - started
+    return {name: 100.0 * (_process_seconds(processes[name].pid) - before[name]) / elapsed
+            for name in names}
+
+
+def calibration_loop_s():
+    """Seconds of a 10-million-iteration Python loop: this machine's speed, beside CPU."""
+    started = time.perf_counter()
+    total = 0
+    for i in range(10_000_000):
+        total += i
+    return time.perf_counter() - started
 
 
 def _period_figures(periods, nominal_ms, duration_s, samples, stamp_periods):

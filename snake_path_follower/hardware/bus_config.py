@@ -29,9 +29,10 @@ _N = 6  # sections of the default (paper) robot
 # name: (default, description). Lists stand for "one value per drive/joint" (or one value
 # for all, where said).
 DEFAULTS = {
-    'mock': (False, 'simulate the drives and encoders on the bus (python-can virtual)'),
-    'interface': ('socketcan', 'python-can interface (socketcan on the robot, virtual in mock)'),
-    'channel': ('can0', 'python-can channel'),
+    'interface': ('socketcan', 'python-can interface: socketcan on the robot, udp_multicast to '
+                  'the simulated robot (mock_robot), virtual in-process'),
+    'channel': ('can0', 'python-can channel (udp_multicast: the multicast group address)'),
+    'udp_port': (43113, 'udp_multicast only: UDP port of the simulated bus'),
     'bitrate': (1000000, 'CAN bit rate (bit/s); used where the interface sets it'),
     'control_period': (0.01, 'SYNC and setpoint period (s); 0x60C2 of every drive is set to it'),
     'heartbeat_period': (0.05, 'producer heartbeat time written to 0x1017 of every node (s)'),
@@ -232,6 +233,8 @@ class BusConfig:
             ol.interpolation_period(v['control_period'])
         except ValueError as error:
             raise ConfigError(f'control_period: {error}') from None
+        if not 1 <= int(v['udp_port']) <= 65535:
+            raise ConfigError('udp_port must be a UDP port, 1..65535')
         if int(v['encoder_sync_divider']) < 1 or int(v['encoder_sync_divider']) > 240:
             raise ConfigError('encoder_sync_divider must be 1..240 (CiA 301 transmission type)')
         if v['heartbeat_timeout'] <= v['heartbeat_period']:

@@ -36,6 +36,7 @@ import canopen
 import numpy as np
 
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.can_bus import master_filters, open_bus
 
 LOG = logging.getLogger(__name__)
 
@@ -152,11 +153,8 @@ class DriveMaster:
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)
         if self._bus is None:
-            try:
-                self._bus = can.Bus(interface=c.interface, channel=c.channel, bitrate=c.bitrate)
-            except (OSError, can.CanError) as error:
-                raise can.CanInitializationError(
-                    f'cannot open {c.interface} channel {c.channel!r}: {error}') from error
+            self._bus = open_bus(c.interface, c.channel, c.bitrate, c.udp_port)
+        self._bus.set_filters(master_filters(c))
         self.network = canopen.Network(self._bus)
         self.network.NOTIFIER_CYCLE = 0.1  # receive timeout: bounds the time stop() takes
         for drive in c.drives:

@@ -15,7 +15,9 @@ Closed loop on the joint encoders (`closed_loop`, off on the robot): see `hardwa
 its correction is reported in the bridge status (`closed_loop_max_correction_rad`, ...).
 Parameters: `hardware.bus_config.DEFAULTS` (one ROS parameter per entry, read-only) plus
 `joint_states_period`, `diagnostics_period`; defaults in config/hardware_bridge.yaml (the
-robot: socketcan, can0, 1 Mbit/s), config/mock.yaml simulates the robot on a virtual bus.
+robot: socketcan, can0, 1 Mbit/s). config/mock.yaml points the same bridge at the simulated
+robot (`mock_robot`, a process of its own) on a udp_multicast bus: only the configuration
+differs.
 """
 
 import threading
@@ -27,11 +29,11 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from snake_path_follower.hardware.bus_config import BusConfig, ConfigError, DEFAULTS
+from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.drive_master import DriveMaster
-from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
+from snake_path_follower.nodes.bus_parameters import declare_bus_config
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import SetBool, Trigger
 
@@ -61,29 +63,18 @@ class _Log:
         self._logger.error(self._format(message, args) + '\n' + traceback.format_exc())
 
 
-def _plain(value):
-    """ROS parameter value -> plain Python (arrays become lists)."""
-    if isinstance(value, (str, bool, int, float)) or value is None:
-        return value
-    return list(value)
-
-
 class HardwareBridge(Node):
     """Bridges the planner's commands to the drives and the measured state back to ROS."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        for name, (default, description) in DEFAULTS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, read_only=True, dynamic_typing=True))
+        self.config = declare_bus_config(self)
         self.declare_parameter('joint_states_period', 0.05, ParameterDescriptor(
             description='period of joint_states (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]))
         self.declare_parameter('diagnostics_period', 0.5, ParameterDescriptor(
             description='period of diagnostics, besides every change (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        values = {name: _plain(self.get_parameter(name).value) for name in DEFAULTS}
-        self.config = BusConfig.from_dict(values)
         self._joint_names = self.config.joint_names
         self._rejected = 0
         self._last_rejection = ''
@@ -92,10 +83,6 @@ class HardwareBridge(Node):
         self._last_levels = None
 
         self.generator = SetpointGenerator(self.config)
-        self.mock = None
-        if self.config.mock:
-            self.mock = MockRobot(self.config, channel=self.config.channel,
-                                  interface=self.config.interface).start()
         self.master = DriveMaster(self.config, self.generator,
                                   logger=_Log(self.get_logger()))
 
@@ -122,19 +109,14 @@ class HardwareBridge(Node):
         self._diagnostics_thread = threading.Thread(
             target=self._diagnostics_loop, name='bridge_diagnostics', daemon=True)
 
-        try:
-            self.master.start()
-        except Exception:
-            if self.mock is not None:
-                self.mock.stop()
-            raise
+        self.master.start()
         self.master.add_health_callback(lambda _snapshot: self._diagnostics_due.set())
         self._diagnostics_thread.start()
         self._can_stopped = False
         self.context.on_shutdown(self._stop_can)  # also when the context goes first
         c = self.config
         self.get_logger().info(
-            f'{"mock " if c.mock else ""}CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
+            f'CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
             f'{len(c.drives)} drives, {len(c.encoders)} encoders, SYNC every '
             f'{c.control_period * 1e3:.1f} ms')
         if c.auto_enable:
@@ -317,8 +299,6 @@ class HardwareBridge(Node):
             if self._diagnostics_thread.is_alive():
                 self._diagnostics_thread.join(timeout=2.0)
             self.master.stop()
-            if self.mock is not None:
-                self.mock.stop()
 
     def destroy_node(self):
         """Disable the drives and stop the CAN side before the node goes."""
