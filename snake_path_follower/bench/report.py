@@ -200,6 +200,10 @@ def render(results):
             rows.append(['bridge CPU, % of one core (idle / following)',
                          cpu.get('bridge_idle_percent'), cpu.get('bridge_following_percent'),
                          f'19 drives + 6 encoders at 100 Hz, {calibration}'])
+            rows.append(['the same CAN traffic alone, % of one core',
+                         cpu.get('bare_transport_percent'), None,
+                         'bench/bare_master.py: SYNC + 19 RPDOs per answered SYNC, python-can '
+                         'only; the part of the bridge figure the udp_multicast bus costs'])
             rows.append(['simulated robot CPU, % of one core (idle / following)',
                          cpu.get('mock_robot_idle_percent'),
                          cpu.get('mock_robot_following_percent'),

@@ -49,6 +49,7 @@ def empty_result(reason):
         'can': {'frames_per_cycle': None, 'bus_load_percent': None,
                 'bus_load_percent_worst_stuffing': None, 'cycles': 0, 'source': None},
         'cpu': {'bridge_idle_percent': None, 'bridge_following_percent': None,
+                'bare_transport_percent': None,
                 'mock_robot_idle_percent': None, 'mock_robot_following_percent': None,
                 'calibration_s': None, 'source': None},
         'peak_rss_mb': {'planner': None, 'hardware_bridge': None, 'mock_robot': None},
@@ -254,6 +255,7 @@ def _measure_nodes(duration_s, latency_trials):
         processes['mock_robot'] = NodeProcess(
             'mock_robot', [installed_config('mock.yaml')], bus, env=env)
         processes['mock_robot'].wait_for_output('simulating', 60.0)
+        transport = _bare_transport_percent(bus['udp_port'], min(10.0, duration_s), env)
         processes['hardware_bridge'] = NodeProcess(
             'hardware_bridge', [installed_config('hardware_bridge.yaml'),
                                 installed_config('mock.yaml')], bus, env=env)
@@ -338,12 +340,27 @@ def _measure_nodes(duration_s, latency_trials):
             'bridge_following_percent': following['hardware_bridge'],
             'mock_robot_idle_percent': idle['mock_robot'],
             'mock_robot_following_percent': following['mock_robot'],
+            'bare_transport_percent': transport,
             'calibration_s': calibration_loop_s(),
             'source': '/proc user + system time of each process; idle = enabled, no path; '
                       'following = the S-bend at 0.2 s steps; udp_multicast bus',
         },
         'peak_rss_mb': rss,
     }
+
+
+def _bare_transport_percent(port, duration_s, env):
+    """CPU share of the same CAN traffic with nothing else (bench/bare_master.py), or None."""
+    import subprocess
+    import sys
+    done = subprocess.run(
+        [sys.executable, '-m', 'snake_path_follower.bench.bare_master', '--port', str(port),
+         '--seconds', str(duration_s)], capture_output=True, text=True, env=env,
+        timeout=duration_s + 60.0)
+    try:
+        return float(done.stdout.split()[0])
+    except (IndexError, ValueError):
+        return None
 
 
 def _process_seconds(pid):
