@@ -119,8 +119,10 @@ def test_paper_sqp_puts_every_joint_on_a_circle_arc():
     expected = np.array([[RADIUS * math.sin(k * chord), RADIUS * (1 - math.cos(k * chord)), 0]
                          for k in range(5)])
     np.testing.assert_allclose(result.points, expected, atol=2e-5)
+    # Joints within 20 um of the arc leave each bend within 2 * 20 um / 0.1 m = 4e-4 rad of the
+    # chord angle (SLSQP's last iterate depends on the BLAS's summation order, e.g. its threads)
     np.testing.assert_allclose(bending_angles(result.points), [chord / 2] + [chord] * 3,
-                               atol=2e-4)
+                               atol=2 * 2e-5 / link + 1e-5)
     distances = np.sqrt(nearest_on_polyline(result.points[1:], path)[1])
     assert np.max(distances) - 1e-9 <= sqp.bound <= np.max(distances) + 1e-6
     assert distances[-1] < 1e-5

@@ -109,11 +109,18 @@ def test_every_sync_is_answered_by_one_tpdo_and_one_rpdo_per_drive(rig):
         last_tpdo = max(i for i, c in enumerate(ids) if c in tpdo)
         first_rpdo = min(i for i, c in enumerate(ids) if c in rpdo)
         assert first_rpdo > last_tpdo, f'SYNC {k}: a target went out before the answers'
-    # encoder modules answer every 5th SYNC (transmission type 5), 8 bytes: pitch, yaw
-    for cob_id in encoders:
-        answered = [k for k, period in enumerate(periods) if any(c == cob_id for c, _ in period)]
-        assert np.all(np.diff(answered) == 5), answered
-        assert all(len(d) == 8 for period in periods for c, d in period if c == cob_id)
+    # Encoder modules answer every 5th SYNC (transmission type 5), 8 bytes: pitch, yaw. They
+    # answer after the drives, so an answer may reach the recorder after the next SYNC: count
+    # it to the SYNC whose drive answers it follows (the feed drive's TPDO, sent last of them).
+    answers, answer = {cob_id: [] for cob_id in encoders}, -1
+    for _, cob_id, data in frames:
+        if cob_id == drives[-1].tpdo_cob_id:
+            answer += 1
+        elif cob_id in encoders:
+            answers[cob_id].append(answer)
+            assert len(data) == 8
+    for cob_id, answered in answers.items():
+        assert len(answered) >= 10 and np.all(np.diff(answered) == 5), answered
     for drive in drives:  # disabled at start-up: the master keeps them at shutdown
         assert _state(rig.recorder.of(drive.tpdo_cob_id)[-1][1]) == ol.READY_TO_SWITCH_ON
 
