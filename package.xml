@@ -26,6 +26,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-msgpack</exec_depend>  <!-- python-can udp_multicast: mock_robot -->
   <exec_depend>canopen-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 

@@ -49,6 +49,15 @@ def test_manifest_parses_with_catkin_pkg_as_ament_python():
     assert {'ament_flake8', 'ament_pep257', 'python3-pytest'} <= test_depends
 
 
+def test_the_license_file_is_the_license_the_manifest_names():
+    license_name = parse_package(ROOT).licenses[0]
+    assert license_name == 'Apache-2.0'
+    with open(os.path.join(ROOT, 'LICENSE'), encoding='utf-8') as stream:
+        text = stream.read()
+    assert 'Apache License' in text and 'Version 2.0, January 2004' in text
+    assert "license='Apache-2.0'" in open(os.path.join(ROOT, 'setup.py')).read()
+
+
 def test_setup_declares_every_executable():
     scripts = console_scripts()
     assert set(scripts) == EXECUTABLES
