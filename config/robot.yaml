@@ -4,7 +4,8 @@
 # The `/**:` section is read by every node: `robot` is the robot description (one truth for
 # the planner, the bridge and the simulated robot; SI units m, rad, s). The bridge publishes
 # the description it runs with on `robot_description`; a planner with another one refuses to
-# move. Edit it for your robot here, in one place; mock.yaml is an overlay for the simulation.
+# move; the simulated robot (mock_robot) is built from it too. Edit it for your robot here, in
+# one place; mock.yaml is an overlay for the simulation.
 # Rules and meaning of every entry: snake_path_follower/robot_description.py.
 # The `/**:` section comes last on purpose: rclpy applies the sections in the order they first
 # appear, and `-p name:=value` on the command line joins `/**`, so only with `/**` last does
@@ -47,14 +48,8 @@ planner:
 # 1 Mbit/s. Object layout and scaling: snake_path_follower/hardware/object_layout.py.
 hardware_bridge:
   ros__parameters:
-    mock: false  # simulate the drives and encoders on the bus (python-can virtual)
-    interface: socketcan  # python-can interface (socketcan on the robot, virtual in mock)
-    channel: can0  # python-can channel
-    bitrate: 1000000  # CAN bit rate (bit/s); used where the interface sets it
-    control_period: 0.01  # SYNC and setpoint period (s); 0x60C2 of every drive is set to it
     heartbeat_period: 0.05  # producer heartbeat time written to 0x1017 of every node (s)
     heartbeat_timeout: 0.08  # a node whose heartbeat is older than this is stale (s)
-    encoder_sync_divider: 5  # encoder modules send their TPDO every Nth SYNC
     encoder_timeout: 0.08  # an encoder whose TPDO is older than this is stale (s)
     drive_timeout: 0.08  # a drive whose TPDO is older than this is stale (s)
     command_timeout: 0.5  # no joint/feed command for this long: hold position (s)
@@ -65,16 +60,27 @@ hardware_bridge:
     closed_loop_gain: 2.0  # closed loop: integral gain (1/s; time constant = 1/gain)
     closed_loop_max_correction: 0.1  # closed loop: bound of each pitch/yaw correction (rad)
     closed_loop_delay: 0.03  # closed loop: setpoint-to-encoder delay (drive lag + 1 SYNC, s)
-    mock_lag: 0.02  # mock: time constant of a drive following its setpoint (s)
-    mock_speed_factor: 2.0  # mock: drive speed limit as a multiple of the command limits
-    mock_cable_elasticity: 0.0  # mock: fraction of every length change lost to stretch
     zero_tolerance: 0.035  # ~/zero only when every joint's bending reads below this (rad)
     joint_states_period: 0.05  # s, period of joint_states
     diagnostics_period: 0.5  # s, diagnostics also go out at once on every change
 
-# The robot description, read by every node.
+# The simulated robot (`mock_robot`, only with the overlay mock.yaml): its physics.
+mock_robot:
+  ros__parameters:
+    mock_lag: 0.02  # mock: time constant of a drive following its setpoint (s)
+    mock_speed_factor: 2.0  # mock: drive speed limit as a multiple of the command limits
+    mock_cable_elasticity: 0.0  # mock: fraction of every length change lost to stretch
+
+# Read by every node: the CAN bus (the bridge and the simulated robot must share it; the
+# overlay mock.yaml replaces the first three) and the robot description.
 /**:
   ros__parameters:
+    interface: socketcan  # python-can interface: socketcan on the robot (mock.yaml: udp_multicast)
+    channel: can0  # python-can channel
+    udp_port: 43113  # udp_multicast only: UDP port of the simulated bus
+    bitrate: 1000000  # CAN bit rate (bit/s); used where the interface sets it
+    control_period: 0.01  # SYNC and setpoint period (s); 0x60C2 of every drive is set to it
+    encoder_sync_divider: 5  # encoder modules send their TPDO every Nth SYNC
     robot:
       # Joint-to-joint length of every section from the base (m); their number is n.
       link_lengths: [0.185, 0.185, 0.185, 0.185, 0.185, 0.185]

@@ -1,9 +1,10 @@
 """
 The main job: the real planner and hardware bridge (mock CAN) follow a path, with plots.
 
-Starts `planner`, `hardware_bridge` (config/robot.yaml, the bridge with the overlay
-config/mock.yaml) and `path_publisher` as separate processes from the installed executables
-with their installed YAML files (the planner's journal in the output folder), records what comes
+Starts `mock_robot` (the simulated drives and encoders), `hardware_bridge` (config/robot.yaml
+and the overlay config/mock.yaml: on a udp_multicast CAN bus to the simulated robot), `planner`
+(config/robot.yaml, its journal in the output folder) and `path_publisher` as separate
+processes from the installed executables with their installed YAML files, records what comes
 back over the topics, shows progress, stops every process it started, prints a summary and
 writes plots and summary.json. Exit status 0 only when the planner reached done within limits.
 
@@ -25,7 +26,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
-from snake_path_follower.node_processes import installed_config, NodeProcess
+from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
 from snake_path_follower.robot_description import from_params_files, params_file_values
@@ -137,12 +138,12 @@ def resolve_path(args):
 
 
 def robot_files():
-    """Return the installed robot YAML, and the mock overlay the bridge gets on top."""
+    """Return the installed robot YAML, and the mock overlay the simulation gets on top."""
     return [installed_config('robot.yaml')], [installed_config('mock.yaml')]
 
 
 def planner_geometry():
-    """Link lengths and joint limits from the installed robot.yaml (what both nodes use)."""
+    """Link lengths and joint limits from the installed robot.yaml (what every node uses)."""
     robot, _ = robot_files()
     description = from_params_files(robot, 'planner')
     return list(description.link_lengths), np.array(description.joint_limits)
@@ -150,25 +151,41 @@ def planner_geometry():
 
 def sped_up_robot(speedup):
     """
-    Bridge parameters for a simulated robot that runs `speedup` times faster than real time.
+    Parameters for a simulated robot (and its bridge) that run `speedup` times faster.
 
     Speeding the planner up alone would ask the simulated drives for more than their speed
     limits allow, and the demo would show the clamping instead of the path following. The
     simulated robot's time runs faster too: speed limits up, drive lag down, by the same factor.
-    The speed limits are part of the robot description, so the planner gets them too (it
-    compares the bridge's description with its own): returns (robot, bridge-only) overrides.
+    The speed limits are part of the robot description: every process gets them (the planner
+    compares the bridge's description with its own). Returns (robot, bridge and simulation)
+    overrides.
     """
     if speedup == 1.0:
         return {}, {}
     robot, mock = robot_files()
-    parameters = params_file_values(robot + mock, 'hardware_bridge')
+    bridge = params_file_values(robot + mock, 'hardware_bridge')
+    simulation = params_file_values(robot + mock, 'mock_robot')
     return {
-        'robot.max_cable_speed': parameters['robot.max_cable_speed'] * speedup,
-        'robot.max_feed_speed': parameters['robot.max_feed_speed'] * speedup,
+        'robot.max_cable_speed': bridge['robot.max_cable_speed'] * speedup,
+        'robot.max_feed_speed': bridge['robot.max_feed_speed'] * speedup,
     }, {
-        'mock_lag': parameters['mock_lag'] / speedup,
-        'step_period': parameters['step_period'] / speedup,
+        'mock_lag': simulation['mock_lag'] / speedup,
+        'step_period': bridge['step_period'] / speedup,
     }
+
+
+def simulated_robot(robot_overrides, bridge_overrides):
+    """Start the simulated robot and the bridge, two processes on a CAN bus of their own."""
+    robot_files_, mock = robot_files()
+    parameters = {**robot_overrides, **bridge_overrides, **private_bus()}
+    robot = NodeProcess('mock_robot', robot_files_ + mock, parameters)
+    try:
+        robot.wait_for_output('simulating', 60.0)
+    except RuntimeError:
+        robot.close()
+        raise
+    bridge = NodeProcess('hardware_bridge', robot_files_ + mock, parameters)
+    return [robot, bridge]
 
 
 def run(args):
@@ -195,7 +212,6 @@ def run(args):
     processes = []
     reached_done = came_up = False
     motion_start = start
-    robot, mock = robot_files()
     robot_overrides, bridge_overrides = sped_up_robot(args.speedup)
     # The journal of this run beside its output, not under ROS home: the next demo starts
     # a fresh simulated robot at home, which the last run's journal would not match.
@@ -203,8 +219,8 @@ def run(args):
     if os.path.exists(journal):
         os.unlink(journal)
     try:
-        processes.append(NodeProcess('hardware_bridge', robot + mock,
-                                     {**robot_overrides, **bridge_overrides}))
+        processes += simulated_robot(robot_overrides, bridge_overrides)
+        robot, _ = robot_files()
         processes.append(NodeProcess('planner', robot, {
             **robot_overrides, 'step_period': step_period, 'journal_path': journal}))
         # The path goes out only once both nodes are up and this recorder hears them, so
@@ -216,7 +232,7 @@ def run(args):
                 'path_publisher', [installed_config('path_publisher.yaml')],
                 publisher_parameters))
             print(f'demo: following {label} ({path_length:.3f} m), one step every '
-                  f'{step_period * 1e3:.0f} ms, bridge in mock-CAN mode')
+                  f'{step_period * 1e3:.0f} ms, simulated robot in its own process')
             reached_done = wait_until_finished(recorder, processes, timeout, args.quiet)
     except KeyboardInterrupt:
         print('\ndemo: interrupted')

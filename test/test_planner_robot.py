@@ -4,8 +4,10 @@ The planner knows where the robot is: installed planner and bridge (mock CAN) as
 - planner and bridge with different link lengths: nothing moves, ERROR names the field;
 - joint_states stop (a robot that stops reporting): the planner pauses with ERROR "robot not
   responding", commands nothing, and goes on when the robot reports again at its pose;
-- the bridge killed mid-motion: paused, ERROR; a new bridge (a simulated robot at home) does
-  not agree with the pose, so the planner stays paused and reports the measured pose;
+- the bridge killed mid-motion: paused, ERROR "robot not responding", nothing commanded; a new
+  bridge to the same (simulated, own process) robot: it goes on from where it stopped;
+- a new robot at home under a body that was out: the planner stays paused, reports the
+  measured pose and commands nothing;
 - the planner SIGKILLed mid-motion and started again: paused at the measured pose from its
   journal, nothing moves by itself, ~/retract brings the body home along the traversed path;
 - a journal cut at a random byte: refused with the reason, kept aside, nothing moves.
@@ -23,7 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Path
 import numpy as np
 import pytest
-from ros_support import installed_config, LATCHED_PATH, NodeProcess, wait_for
+from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
 from snake_path_follower.robot_description import RobotDescription
@@ -64,11 +66,21 @@ class Rig:
         self.diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
         self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
         self.robot = installed_config('robot.yaml')
-        self.channel = f'robot_rig_{os.getpid()}_{id(self)}'
+        self.files = [self.robot, installed_config('mock.yaml')]
+        self.bus = private_bus()  # a udp_multicast CAN bus of this rig's own
+
+    def simulated_robot(self, **parameters):
+        """Start mock_robot (the drives and encoders) on the rig's bus; it keeps its pose."""
+        robot = NodeProcess('mock_robot', self.files, {**self.bus, **parameters})
+        try:
+            robot.wait_for_output('simulating', DEADLINE)
+        except RuntimeError:
+            robot.close()
+            raise
+        return robot
 
     def bridge(self, **parameters):
-        return NodeProcess('hardware_bridge', [self.robot, installed_config('mock.yaml')],
-                           {'channel': self.channel, **parameters})
+        return NodeProcess('hardware_bridge', self.files, {**self.bus, **parameters})
 
     def planner(self, **parameters):
         return NodeProcess('planner', [self.robot], {
@@ -91,7 +103,9 @@ def error_lines(output, text):
 
 def test_different_link_lengths_nothing_moves_error_names_the_field(ros, tmp_path):
     rig = Rig(ros, tmp_path)
-    with rig.bridge(**{'robot.link_lengths': [0.2] * 6}) as bridge, rig.planner() as planner:
+    other = {'robot.link_lengths': [0.2] * 6}  # the bridge's robot, not the planner's
+    with rig.simulated_robot(**other), rig.bridge(**other) as bridge, \
+            rig.planner() as planner:
         wait_for(lambda: 'link_lengths' in planner_status(rig.diagnostics)[1].get('robot', ''),
                  DEADLINE, what=f'mismatch reported\n{planner.output()}{bridge.output()}')
         rig.paths.publish(path_msg(s_bend_points()))
@@ -158,9 +172,9 @@ def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
         assert 'robot reports and agrees: commanding again' in planner.output()
 
 
-def test_bridge_killed_mid_motion_pauses_and_a_new_robot_at_home_is_reported(ros, tmp_path):
+def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, tmp_path):
     rig = Rig(ros, tmp_path)
-    with rig.bridge() as bridge, rig.planner() as planner:
+    with rig.simulated_robot() as robot, rig.planner() as planner, rig.bridge() as bridge:
         wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok', DEADLINE,
                  what=f'robot agrees\n{planner.output()}{bridge.output()}')
         rig.paths.publish(path_msg(s_bend_points()))
@@ -171,30 +185,74 @@ def test_bridge_killed_mid_motion_pauses_and_a_new_robot_at_home_is_reported(ros
         wait_for(lambda: state(rig.diagnostics) == 'paused', DEADLINE, what='paused')
         level, values = planner_status(rig.diagnostics)
         assert level == DiagnosticStatus.ERROR and 'robot not responding' in values['robot']
-        held_feed = float(values['feed_m'])
-        with rig.bridge():
-            # A new simulated robot starts straight at feed 0: not where the body was.
+        stood = rig.measured_feed()  # the robot's last report: where its drives stopped
+        count = len(rig.feed)
+        # The simulated robot (its own process) holds where it was, as real drives do. The
+        # planner commanded on until it noticed (joint_states_timeout): it goes on from the
+        # robot's pose, a few steps back along the motion, not from its last command.
+        with rig.bridge() as again:
+            try:
+                wait_for(lambda: state(rig.diagnostics) == 'following', DEADLINE)
+            except AssertionError:
+                raise AssertionError(f'not following again: {planner_status(rig.diagnostics)}'
+                                     f'\n{again.output()[-3000:]}\n{robot.output()[-2000:]}')
+            assert len(rig.feed) <= count + 1  # nothing was commanded while it was away
+            feed = [m.position[0] for m in rig.feed.messages[count:]]
+            # (this test's last joint_states may be a little older than the robot's stop)
+            assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
+            wait_for(lambda: len(rig.feed) >= count + 10, DEADLINE, what='10 more steps')
+        assert len(error_lines(planner.output(), 'robot not responding')) == 1
+        assert 'robot reports and agrees: commanding again' in planner.output()
+        assert 'behind the last command, on the motion: rewound' in planner.output()
+
+
+def test_a_new_robot_at_home_under_a_body_out_is_reported_and_nothing_moves(ros, tmp_path):
+    rig = Rig(ros, tmp_path)
+    with rig.planner() as planner:
+        with rig.simulated_robot(), rig.bridge() as bridge:
+            wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
+                     DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
+            rig.paths.publish(path_msg(s_bend_points()))
+            # Far enough out that home is beyond what the planner could have commanded
+            # after the robot's last report (it would go on from there, see above).
+            wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.15, DEADLINE,
+                     what='feed 0.15 m')
+        wait_for(lambda: state(rig.diagnostics) == 'paused', DEADLINE, what='paused')
+        held_feed = float(planner_status(rig.diagnostics)[1]['feed_m'])
+        # Another simulated robot starts straight at feed 0: not where the body was.
+        with rig.simulated_robot(), rig.bridge():
             wait_for(lambda: 'measured pose does not agree' in planner_status(
                 rig.diagnostics)[1].get('robot', ''), DEADLINE, what='disagreement reported')
             level, values = planner_status(rig.diagnostics)
             assert level == DiagnosticStatus.ERROR and values['message'] == 'paused'
             assert f'planner {held_feed:.4f} m' in values['robot']
             assert values['measured_pose'].startswith('feed 0.0000 m')
-            count = len(rig.feed)
-            wait_for(lambda: len(rig.states) >= 40, DEADLINE, what='joint_states of the new')
+            count, start = len(rig.feed), len(rig.states)
+            wait_for(lambda: len(rig.states) >= start + 40, DEADLINE, what='40 joint_states')
             assert len(rig.feed) == count  # nothing is commanded to the new robot
             assert not rig.call('resume').success
 
 
-def forward_at(commands, feeds, feed):
+def by_stamp(joint_messages, feed_messages):
+    """Pair joint and feed commands by their common stamp: (joints (k, 2n), feed (k,))."""
+    def stamp(msg):
+        return (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    feeds = {stamp(m): m.position[0] for m in feed_messages}
+    pairs = [(np.array(m.position), feeds[stamp(m)]) for m in joint_messages
+             if stamp(m) in feeds]
+    return np.array([j for j, _ in pairs]), np.array([f for _, f in pairs])
+
+
+def forward_at(joints, feeds, feed):
     """Return the forward motion's joint command at `feed`, interpolated between steps."""
-    joints = np.array([m.position for m in commands])
-    return np.array([np.interp(feed, feeds, joints[:, k]) for k in range(joints.shape[1])])
+    order = np.argsort(feeds, kind='stable')
+    return np.array([np.interp(feed, feeds[order], joints[order, k])
+                     for k in range(joints.shape[1])])
 
 
 def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(ros, tmp_path):
     rig = Rig(ros, tmp_path)
-    with rig.bridge() as bridge:
+    with rig.simulated_robot(), rig.bridge() as bridge:
         with rig.planner() as planner:
             wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
                      DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
@@ -204,9 +262,7 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
             planner.process.send_signal(signal.SIGKILL)
             planner.process.wait(DEADLINE)
         wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
-        count = min(len(rig.commands), len(rig.feed))
-        forward = rig.commands.messages[:count]
-        forward_feed = np.array([m.position[0] for m in rig.feed.messages[:count]])
+        forward_joints, forward_feed = by_stamp(rig.commands.messages, rig.feed.messages)
         # The bridge holds where its setpoint is when the commands stop: the last command
         # plus half a step at its velocity. (This test's recording may lag the planner.)
         start = len(rig.states)
@@ -244,19 +300,19 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
             wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
             # Home along the traversed path: every retraction command is the forward motion's
             # at that feed (interpolated between its 5 mm steps).
-            back = [(np.array(j.position), f.position[0]) for j, f in
-                    zip(rig.commands.messages, rig.feed.messages) if f.position[0] < held - 1e-9]
+            joints, feeds = by_stamp(rig.commands.messages, rig.feed.messages)
+            back = [(j, f) for j, f in zip(joints, feeds) if f < held - 1e-9]
             assert len(back) >= 30 and back[-1][1] == 0.0
             assert np.all(np.diff([f for _, f in back]) < 0)
-            worst = max(np.max(np.abs(joints - forward_at(forward, forward_feed, feed)))
-                        for joints, feed in back if feed <= forward_feed[-1])
+            worst = max(np.max(np.abs(j - forward_at(forward_joints, forward_feed, f)))
+                        for j, f in back if f <= forward_feed.max())
             assert worst < 0.01, worst
             assert planner.alive()
 
 
 def test_journal_cut_at_a_random_byte_is_refused_and_nothing_moves(ros, tmp_path):
     rig = Rig(ros, tmp_path)
-    with rig.bridge() as bridge:
+    with rig.simulated_robot(), rig.bridge() as bridge:
         with rig.planner() as planner:
             wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
                      DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')

@@ -4,7 +4,8 @@ One robot description: one set of rules, everything built from it, one YAML for 
 Unit level: the rules (every entry, over random input), the exchange format, what is built from
 the description (SnakeModel, cable model, BusConfig, the simulated robot). End to end with the
 installed executables: one change in a YAML overlay (a seventh section, a tighter limit for
-joint 3) reaches the planner, the bridge and the simulated robot behind it.
+joint 3) reaches the planner, the bridge and the simulated robot (mock_robot, a process of its
+own on the bridge's bus).
 """
 
 import math
@@ -13,7 +14,7 @@ import os
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
-from ros_support import installed_config, NodeProcess, wait_for
+from ros_support import installed_config, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
 from snake_path_follower.hardware.mock_robot import MockRobot
@@ -117,8 +118,9 @@ def test_params_files_merge_like_ros(tmp_path):
         'feed_stroke': 0.5}}}}))
     files = [installed_config('robot.yaml'), installed_config('mock.yaml'), str(overlay)]
     bridge = params_file_values(files, 'hardware_bridge')
-    assert bridge['mock'] is True and bridge['robot.feed_stroke'] == 0.5
-    assert 'mock' not in params_file_values(files, 'planner')
+    assert bridge['interface'] == 'udp_multicast' and bridge['auto_enable'] is True
+    assert bridge['robot.feed_stroke'] == 0.5
+    assert 'auto_enable' not in params_file_values(files, 'planner')
     assert from_params_files(files, 'planner').feed_stroke == 0.5
 
 
@@ -151,10 +153,14 @@ def test_one_yaml_change_reaches_both_nodes_and_the_simulated_robot(ros, tmp_pat
     descriptions = ros.record(String, 'robot_description', LATCHED_DESCRIPTION)
     commands = ros.publisher(JointState, 'joint_commands')
     robot, mock = installed_config('robot.yaml'), installed_config('mock.yaml')
-    with NodeProcess('hardware_bridge', [robot, mock, overlay],
-                     {'channel': f'seven_{os.getpid()}'}) as bridge, \
+    bus = private_bus()
+    with NodeProcess('mock_robot', [robot, mock, overlay], bus) as simulation, \
+            NodeProcess('hardware_bridge', [robot, mock, overlay], bus) as bridge, \
             NodeProcess('planner', [robot, overlay], {
                 'journal_path': str(tmp_path / 'journal.json')}) as planner:
+        simulation.wait_for_output('simulating', DEADLINE)
+        # The simulated robot got the seventh section: 21 cable drives + the feed, 7 encoders.
+        assert 'simulating 22 drives and 7 encoder modules' in simulation.output()
         wait_for(lambda: descriptions.last() is not None, DEADLINE,
                  what=f'robot_description\n{bridge.output()}')
         published = RobotDescription.from_json(descriptions.last().data)

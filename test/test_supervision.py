@@ -111,9 +111,9 @@ def test_nothing_is_commanded_while_interlocked(actions):
             if locked:
                 assert command is None
         else:
-            ok, _ = getattr(session, action)()
-            if locked and action in ('resume', 'retract'):
-                assert not ok
+            ok, message = getattr(session, action)()
+            if locked and action in ('resume', 'retract') and session.state == PAUSED:
+                assert not ok and 'robot not responding' in message
         if locked:
             assert session.state not in (FOLLOWING, RETRACTING)
 
@@ -181,3 +181,23 @@ def test_angles_in_messages_name_the_joint():
     reason = watch.disagreement(HOME)
     assert 'joint 3 yaw 0.1000 rad (planner 0.0000)' in reason
     assert math.isclose(watch.measured.yaw[2], 0.1)
+
+
+def test_a_held_motion_rewinds_to_a_robot_that_stopped_behind():
+    # The planner commanded on for a while after the robot's last report; the robot is back,
+    # a few steps behind on the same motion: it goes on from there, not from its last command.
+    session = PlannerSession(PlannerConfig())
+    session.submit_path(line(0.3))
+    for _ in range(30):
+        session.step()
+    session.interlock('robot not responding')
+    record, _ = session.journal_record()
+    follower, path, arrangement = session.replay(record, feed=0.1023)
+    pose = session.replayed_pose(arrangement)
+    ok, message = session.rewind(record, follower, path, arrangement, pose)
+    assert ok and 'feed 0.1023 m' in message and session.status()['held']
+    session.interlock('')
+    assert session.state == FOLLOWING
+    assert session.step().feed == pytest.approx(0.1073)
+    assert not PlannerSession(PlannerConfig()).rewind(record, follower, path, arrangement,
+                                                      pose)[0]  # idle: nothing to rewind

@@ -8,14 +8,17 @@ The ROS loop, measured on the real nodes in mock mode.
                       (compute_time_ms / max_compute_time_ms)
     joint_states      period of the bridge's joint_states (arrival times here) over
                       `duration_s`: mean, p99, and p99 of |period - nominal|
+    cpu               share of one core used by the bridge and by the simulated robot (each a
+                      process of its own, /proc times), idle (enabled, no path) and while
+                      following the S-bend, with the machine's calibration beside them
     can               frames per control cycle and bus load at 1 Mbit/s: the bridge's own
-                      DriveMaster and MockRobot (the classes the node runs) on a virtual bus of
-                      this process, every frame counted by a listener on that bus (frames on a
-                      virtual bus of another process cannot be seen from outside it)
-    peak_rss_mb       VmHWM of the planner and bridge processes (/proc), at the end
+                      DriveMaster and MockRobot (the classes the nodes run) on a virtual bus of
+                      this process, every frame counted by a listener on that bus
+    peak_rss_mb       VmHWM of the planner, bridge and simulated robot processes (/proc)
 
-The nodes are started as `ros2 run` would (installed executables), or, where the package is
-not installed, as `python -m snake_path_follower.nodes.<name>` from this checkout.
+The nodes are started as `ros2 run` would (installed executables): `mock_robot` and
+`hardware_bridge` on a udp_multicast CAN bus of their own (config/mock.yaml, a free port), as
+in `make demo`.
 """
 
 import gc
@@ -46,7 +49,11 @@ def empty_result(reason):
                          'max_jitter_ms': None, 'duration_s': None, 'samples': 0},
         'can': {'frames_per_cycle': None, 'bus_load_percent': None,
                 'bus_load_percent_worst_stuffing': None, 'cycles': 0, 'source': None},
-        'peak_rss_mb': {'planner': None, 'hardware_bridge': None},
+        'cpu': {'bridge_idle_percent': None, 'bridge_following_percent': None,
+                'bare_transport_percent': None,
+                'mock_robot_idle_percent': None, 'mock_robot_following_percent': None,
+                'calibration_s': None, 'source': None},
+        'peak_rss_mb': {'planner': None, 'hardware_bridge': None, 'mock_robot': None},
     }
 
 
@@ -84,15 +91,14 @@ def measure_can(duration_s):
     from snake_path_follower.hardware.setpoints import SetpointGenerator
     from snake_path_follower.robot_description import from_params_files, params_file_values
 
-    params = params_file_values([config_path('robot.yaml'), config_path('mock.yaml')],
-                                'hardware_bridge')
+    params = params_file_values([config_path('robot.yaml')], 'hardware_bridge')
     values = {key: value for key, value in params.items() if key in DEFAULTS}
-    values['channel'] = f'bench_can_{os.getpid()}'
+    values.update(interface='virtual', channel=f'bench_can_{os.getpid()}')
     config = BusConfig.from_description(
         from_params_files([config_path('robot.yaml')], 'hardware_bridge'), values)
     listener = can.Bus(interface='virtual', channel=values['channel'],
                        receive_own_messages=False)
-    mock = MockRobot(config, channel=values['channel'], interface='virtual').start()
+    mock = MockRobot(config).start()
     master = DriveMaster(config, SetpointGenerator(config))
     frames = []
     try:
@@ -187,7 +193,7 @@ def _measure_nodes(duration_s, latency_trials):
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from snake_path_follower.core import scenarios
-    from snake_path_follower.node_processes import installed_config, NodeProcess
+    from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
     from snake_path_follower.nodes.path_publisher import path_message
     from snake_path_follower.nodes.qos import LATCHED_PATH
 
@@ -247,8 +253,12 @@ def _measure_nodes(duration_s, latency_trials):
     points = np.asarray(scenarios.s_bend().resample(0.005).points)
     try:
         robot = installed_config('robot.yaml')
-        processes['hardware_bridge'] = NodeProcess(
-            'hardware_bridge', [robot, installed_config('mock.yaml')], env=env)
+        files = [robot, installed_config('mock.yaml')]
+        bus = private_bus()
+        processes['mock_robot'] = NodeProcess('mock_robot', files, bus, env=env)
+        processes['mock_robot'].wait_for_output('simulating', 60.0)
+        transport = _bare_transport_percent(bus['udp_port'], min(10.0, duration_s), env)
+        processes['hardware_bridge'] = NodeProcess('hardware_bridge', files, bus, env=env)
         # The journal of this run in a folder of its own (not the user's ROS home).
         processes['planner'] = NodeProcess(
             'planner', [robot], {'journal_path': os.path.join(
@@ -260,6 +270,8 @@ def _measure_nodes(duration_s, latency_trials):
         _wait(lambda: len(states) >= 5, 30.0, 'joint_states from the bridge')
         _wait(lambda: reset.service_is_ready()
               and path_publisher.get_subscription_count() > 0, 30.0, 'the planner')
+        time.sleep(1.0)  # past the start-up (SDO configuration, enabling)
+        idle = _cpu_shares(processes, ('hardware_bridge', 'mock_robot'), min(10.0, duration_s))
 
         latencies = []
         inside = []
@@ -291,7 +303,7 @@ def _measure_nodes(duration_s, latency_trials):
             first_state = len(states)
         path_publisher.publish(
             path_message(points, 'snake_base', node.get_clock().now().to_msg()))
-        time.sleep(duration_s)
+        following = _cpu_shares(processes, ('hardware_bridge', 'mock_robot'), duration_s)
         with lock:
             recorded = states[first_state:]
             compute = list(compute_ms)
@@ -325,8 +337,58 @@ def _measure_nodes(duration_s, latency_trials):
         },
         'joint_states': _period_figures(periods, nominal_ms, duration_s, len(recorded),
                                         stamp_periods),
+        'cpu': {
+            'bridge_idle_percent': idle['hardware_bridge'],
+            'bridge_following_percent': following['hardware_bridge'],
+            'mock_robot_idle_percent': idle['mock_robot'],
+            'mock_robot_following_percent': following['mock_robot'],
+            'bare_transport_percent': transport,
+            'calibration_s': calibration_loop_s(),
+            'source': '/proc user + system time of each process; idle = enabled, no path; '
+                      'following = the S-bend at 0.2 s steps; udp_multicast bus',
+        },
         'peak_rss_mb': rss,
     }
+
+
+def _bare_transport_percent(port, duration_s, env):
+    """CPU share of the same CAN traffic with nothing else (bench/bare_master.py), or None."""
+    import subprocess
+    import sys
+    done = subprocess.run(
+        [sys.executable, '-m', 'snake_path_follower.bench.bare_master', '--port', str(port),
+         '--seconds', str(duration_s)], capture_output=True, text=True, env=env,
+        timeout=duration_s + 60.0)
+    try:
+        return float(done.stdout.split()[0])
+    except (IndexError, ValueError):
+        return None
+
+
+def _process_seconds(pid):
+    """User + system CPU seconds of a process so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+        fields = stream.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _cpu_shares(processes, names, duration_s):
+    """Percent of one core each named process used over the next `duration_s` seconds."""
+    before = {name: _process_seconds(processes[name].pid) for name in names}
+    started = time.monotonic()
+    time.sleep(duration_s)
+    elapsed = time.monotonic() - started
+    return {name: 100.0 * (_process_seconds(processes[name].pid) - before[name]) / elapsed
+            for name in names}
+
+
+def calibration_loop_s():
+    """Seconds of a 10-million-iteration Python loop: this machine's speed, beside CPU."""
+    started = time.perf_counter()
+    total = 0
+    for i in range(10_000_000):
+        total += i
+    return time.perf_counter() - started
 
 
 def _period_figures(periods, nominal_ms, duration_s, samples, stamp_periods):

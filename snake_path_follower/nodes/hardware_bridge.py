@@ -17,10 +17,12 @@ A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side ha
 Closed loop on the joint encoders (`closed_loop`, off on the robot): see `hardware.joint_loop`;
 its correction is reported in the bridge status (`closed_loop_max_correction_rad`, ...).
 Parameters: the robot description `robot.*` (nodes/robot_parameters.py, the `/**:` section
-of config/robot.yaml, shared with the planner), `hardware.bus_config.DEFAULTS` (one ROS
-parameter per entry, read-only) plus `zero_tolerance`, `joint_states_period`,
-`diagnostics_period`; defaults in config/robot.yaml (the robot: socketcan, can0, 1 Mbit/s);
-the overlay config/mock.yaml simulates the robot on a virtual bus.
+of config/robot.yaml, shared with the planner and the simulated robot),
+`hardware.bus_config.DEFAULTS` (one ROS parameter per entry, read-only) plus
+`zero_tolerance`, `joint_states_period`, `diagnostics_period`; defaults in config/robot.yaml
+(the robot: socketcan, can0, 1 Mbit/s). config/mock.yaml points the same bridge at the
+simulated robot (`mock_robot`, a process of its own) on a udp_multicast bus: only the
+configuration differs.
 """
 
 import threading
@@ -32,13 +34,13 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from snake_path_follower.hardware.bus_config import BusConfig, ConfigError, DEFAULTS
+from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.drive_master import DriveMaster
-from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
+from snake_path_follower.nodes.bus_parameters import declare_bus_config
 from snake_path_follower.nodes.robot_parameters import (
-    declare_robot_description, LATCHED_DESCRIPTION, plain_value, TOPIC as DESCRIPTION_TOPIC)
+    LATCHED_DESCRIPTION, TOPIC as DESCRIPTION_TOPIC)
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from snake_path_follower.robot_description import DescriptionError
 from std_msgs.msg import String
@@ -77,23 +79,18 @@ class HardwareBridge(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        description = declare_robot_description(self)
-        for name, (default, text) in DEFAULTS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=text, read_only=True, dynamic_typing=True))
+        self.config = declare_bus_config(self)  # with the robot description (config.robot)
         self.declare_parameter('zero_tolerance', ZERO_TOLERANCE, ParameterDescriptor(
             description='~/zero is refused unless every joint bending the encoders read is '
                         'below this (rad)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=1e-4, to_value=0.2)]))
+        self._zero_tolerance = self.get_parameter('zero_tolerance').value
         self.declare_parameter('joint_states_period', 0.05, ParameterDescriptor(
             description='period of joint_states (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]))
         self.declare_parameter('diagnostics_period', 0.5, ParameterDescriptor(
             description='period of diagnostics, besides every change (s)', read_only=True,
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0)]))
-        values = {name: plain_value(self.get_parameter(name).value) for name in DEFAULTS}
-        self.config = BusConfig.from_description(description, values)
-        self._zero_tolerance = self.get_parameter('zero_tolerance').value
         self._joint_names = self.config.joint_names
         self._rejected = 0
         self._last_rejection = ''
@@ -102,10 +99,6 @@ class HardwareBridge(Node):
         self._last_levels = None
 
         self.generator = SetpointGenerator(self.config)
-        self.mock = None
-        if self.config.mock:
-            self.mock = MockRobot(self.config, channel=self.config.channel,
-                                  interface=self.config.interface).start()
         self.master = DriveMaster(self.config, self.generator,
                                   logger=_Log(self.get_logger()))
 
@@ -114,7 +107,7 @@ class HardwareBridge(Node):
         # What this bridge runs with, for the planner to compare before it commands anything.
         self._description_publisher = self.create_publisher(
             String, DESCRIPTION_TOPIC, LATCHED_DESCRIPTION)
-        self._description_publisher.publish(String(data=description.to_json()))
+        self._description_publisher.publish(String(data=self.config.robot.to_json()))
         commands = MutuallyExclusiveCallbackGroup()
         self.create_subscription(JointState, 'joint_commands', self._on_joint_command, 10,
                                  callback_group=commands)
@@ -136,19 +129,14 @@ class HardwareBridge(Node):
         self._diagnostics_thread = threading.Thread(
             target=self._diagnostics_loop, name='bridge_diagnostics', daemon=True)
 
-        try:
-            self.master.start()
-        except Exception:
-            if self.mock is not None:
-                self.mock.stop()
-            raise
+        self.master.start()
         self.master.add_health_callback(lambda _snapshot: self._diagnostics_due.set())
         self._diagnostics_thread.start()
         self._can_stopped = False
         self.context.on_shutdown(self._stop_can)  # also when the context goes first
         c = self.config
         self.get_logger().info(
-            f'{"mock " if c.mock else ""}CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
+            f'CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
             f'{len(c.drives)} drives, {len(c.encoders)} encoders, SYNC every '
             f'{c.control_period * 1e3:.1f} ms')
         if c.auto_enable:
@@ -332,8 +320,6 @@ class HardwareBridge(Node):
             if self._diagnostics_thread.is_alive():
                 self._diagnostics_thread.join(timeout=2.0)
             self.master.stop()
-            if self.mock is not None:
-                self.mock.stop()
 
     def destroy_node(self):
         """Disable the drives and stop the CAN side before the node goes."""

@@ -80,6 +80,7 @@ class RobotLink:
         self._written_version = None
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
+        self._rewind_tried = None
         if not self.enabled:
             return
         # Before any callback can start a motion: nothing moves until the robot is known.
@@ -187,6 +188,40 @@ class RobotLink:
         else:
             self._node.get_logger().error(message)
 
+    def _rewind(self):
+        """
+        Go on from where the robot is: a motion held by the interlock, the robot back behind.
+
+        The planner commands until it notices the robot gone (joint_states_timeout), so the
+        robot may stand a few steps back along the motion: at most the steps of one timeout
+        plus two. If the motion, replayed to the measured feed, agrees with every measured
+        joint, the planner holds the measured pose and goes on from there; otherwise the
+        disagreement stands (someone moved the robot). Tried once per measured pose.
+        """
+        measured = self.watch.measured
+        key = round(measured.feed / self.watch.feed_tolerance)
+        if key == self._rewind_tried:
+            return False
+        self._rewind_tried = key
+        record, _ = self._session.journal_record()
+        config = self._session.config
+        # No farther back than the planner can have commanded after the robot's last report.
+        reach = (self.watch.timeout / config.step_period + 2.0) * config.feed_step
+        behind = record['feed'] - measured.feed
+        if record['path'] is None or not -self.watch.feed_tolerance <= behind <= reach:
+            return False
+        feed = min(max(measured.feed, 0.0), config.stroke)
+        follower, path, arrangement = self._session.replay(record, feed=feed)
+        if self.watch.disagreement(Pose(*self._session.replayed_pose(arrangement))):
+            return False
+        pose = self._session.held_pose(measured.pitch, measured.yaw, measured.feed)
+        success, message = self._session.rewind(record, follower, path, arrangement, pose)
+        if success:
+            self._node.get_logger().warning(
+                f'the robot is back {record["feed"] - feed:.4f} m behind the last command, '
+                f'on the motion: {message}')
+        return success
+
     def write_journal(self):
         """Write the journal when the session changed (before a command goes out, too)."""
         if self.journal is None or self._pending is not None:
@@ -237,7 +272,13 @@ class RobotLink:
             self._try_restore()
             status = self._session.status()
         planned = Pose(status['pitch'], status['yaw'], status['feed'])
-        self._apply(self.watch.verdict(planned, check_pose=at_rest))
+        verdict = self.watch.verdict(planned, check_pose=at_rest)
+        if (at_rest and verdict.level == supervision.ERROR and status['held']
+                and self.watch.fresh() and self._rewind()):
+            status = self._session.status()
+            planned = Pose(status['pitch'], status['yaw'], status['feed'])
+            verdict = self.watch.verdict(planned, check_pose=at_rest)
+        self._apply(verdict)
         if self._pending is None:
             self._hand_deferred()
         self.write_journal()

@@ -687,23 +687,44 @@ class PlannerSession:
         with self._lock:
             if self._state != IDLE:
                 return False, f'not restored: the planner is {self._state}'
-            if pose is None:
-                pose = record['pitch'], record['yaw'], record['feed']
-            self._follower = follower
-            self._path = path
-            self._pitch = np.array(pose[0], dtype=float)
-            self._yaw = np.array(pose[1], dtype=float)
-            self._feed = float(pose[2])
-            self._body = np.asarray(arrangement.points, dtype=float)
-            self._tip_arc_length = float(arrangement.tip_arc_length)
-            state, resume = record['state'], record['resume_state']
-            if state == DONE:
-                self._state, self._stop_reason = DONE, record.get('stop_reason', '')
-            else:
-                self._state = PAUSED
-                self._resume_state = state if state in (FOLLOWING, RETRACTING) else (
-                    resume if resume in (FOLLOWING, RETRACTING) else FOLLOWING)
-            self._held = False
-            self._version += 1
-            return True, (f'restored from the journal: {self._state} at feed '
-                          f'{self._feed:.4f} m')
+            return self._take_over(record, follower, path, arrangement, pose)
+
+    def rewind(self, record, follower, path, arrangement, pose):
+        """
+        Hold a motion paused by the interlock at the robot's pose, behind the commanded one.
+
+        When the robot stops reporting, the planner goes on commanding until it notices; the
+        robot, once back, stands where its drives stopped, on the motion a few steps back.
+        With `record` this session's own journal record replayed to the measured feed, the
+        motion goes on from there once the interlock is lifted. Returns (success, message).
+        """
+        with self._lock:
+            if self._state != PAUSED or not self._held:
+                return False, f'not rewound: the planner is {self._state}'
+            resume, held = self._resume_state, self._held
+            self._take_over(record, follower, path, arrangement, pose)
+            self._state, self._resume_state, self._held = PAUSED, resume, held
+            return True, f'rewound to the robot at feed {self._feed:.4f} m'
+
+    def _take_over(self, record, follower, path, arrangement, pose):
+        """Install a replayed motion (lock held); see restore and rewind."""
+        if pose is None:
+            pose = record['pitch'], record['yaw'], record['feed']
+        self._follower = follower
+        self._path = path
+        self._pitch = np.array(pose[0], dtype=float)
+        self._yaw = np.array(pose[1], dtype=float)
+        self._feed = float(pose[2])
+        self._body = np.asarray(arrangement.points, dtype=float)
+        self._tip_arc_length = float(arrangement.tip_arc_length)
+        state, resume = record['state'], record['resume_state']
+        if state == DONE:
+            self._state, self._stop_reason = DONE, record.get('stop_reason', '')
+        else:
+            self._state = PAUSED
+            self._resume_state = state if state in (FOLLOWING, RETRACTING) else (
+                resume if resume in (FOLLOWING, RETRACTING) else FOLLOWING)
+        self._held = False
+        self._version += 1
+        return True, (f'restored from the journal: {self._state} at feed '
+                      f'{self._feed:.4f} m')
