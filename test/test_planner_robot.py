@@ -97,6 +97,11 @@ class Rig:
         return self.ros.call(Trigger, f'planner/{name}', timeout=10.0)
 
 
+def robot_ok(rig):
+    """Tell whether the planner accepts the robot, and this test hears the robot too."""
+    return planner_status(rig.diagnostics)[1].get('robot') == 'ok' and len(rig.states) > 0
+
+
 def error_lines(output, text):
     return [line for line in output.splitlines() if line.startswith('[ERROR]') and text in line]
 
@@ -149,7 +154,7 @@ def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
     rig = Rig(ros, tmp_path)
     robot = FakeRobot(ros, rig)
     with rig.planner() as planner:
-        wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok', DEADLINE,
+        wait_for(lambda: robot_ok(rig), DEADLINE,
                  what=f'robot agrees\n{planner.output()}')
         rig.paths.publish(path_msg(s_bend_points()))
         wait_for(lambda: len(rig.feed) >= 20, DEADLINE, what='20 steps')
@@ -175,7 +180,7 @@ def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
 def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, tmp_path):
     rig = Rig(ros, tmp_path)
     with rig.simulated_robot() as robot, rig.planner() as planner, rig.bridge() as bridge:
-        wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok', DEADLINE,
+        wait_for(lambda: robot_ok(rig), DEADLINE,
                  what=f'robot agrees\n{planner.output()}{bridge.output()}')
         rig.paths.publish(path_msg(s_bend_points()))
         wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.05, DEADLINE,
@@ -210,7 +215,7 @@ def test_a_new_robot_at_home_under_a_body_out_is_reported_and_nothing_moves(ros,
     rig = Rig(ros, tmp_path)
     with rig.planner() as planner:
         with rig.simulated_robot(), rig.bridge() as bridge:
-            wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
+            wait_for(lambda: robot_ok(rig),
                      DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
             rig.paths.publish(path_msg(s_bend_points()))
             # Far enough out that home is beyond what the planner could have commanded
@@ -254,7 +259,7 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
     rig = Rig(ros, tmp_path)
     with rig.simulated_robot(), rig.bridge() as bridge:
         with rig.planner() as planner:
-            wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
+            wait_for(lambda: robot_ok(rig),
                      DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
             rig.paths.publish(path_msg(s_bend_points()))
             wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.2, DEADLINE,
@@ -296,7 +301,11 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
             rig.wait_state('idle', planner)
             # Home within the feed tolerance: the bridge's interpolation runs on for half a
             # step with the last command's velocity (about 1 mm here) before it holds.
-            wait_for(lambda: abs(rig.measured_feed()) <= 0.002, DEADLINE, what='robot home')
+            try:
+                wait_for(lambda: abs(rig.measured_feed()) <= 0.002, DEADLINE)
+            except AssertionError:
+                raise AssertionError(f'robot not home: measured {rig.measured_feed()}, planner '
+                                     f'{planner_status(rig.diagnostics)[1]}') from None
             wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
             # Home along the traversed path: every retraction command is the forward motion's
             # at that feed (interpolated between its 5 mm steps).
@@ -314,7 +323,7 @@ def test_journal_cut_at_a_random_byte_is_refused_and_nothing_moves(ros, tmp_path
     rig = Rig(ros, tmp_path)
     with rig.simulated_robot(), rig.bridge() as bridge:
         with rig.planner() as planner:
-            wait_for(lambda: planner_status(rig.diagnostics)[1].get('robot') == 'ok',
+            wait_for(lambda: robot_ok(rig),
                      DEADLINE, what=f'robot agrees\n{planner.output()}{bridge.output()}')
             rig.paths.publish(path_msg(s_bend_points()))
             wait_for(lambda: len(rig.feed) and rig.feed.last().position[0] >= 0.1, DEADLINE,

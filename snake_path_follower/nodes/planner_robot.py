@@ -81,6 +81,7 @@ class RobotLink:
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
         self._rewind_tried = None
+        self._last_seen_feed = None  # the measured feed when the robot stopped reporting
         if not self.enabled:
             return
         # Before any callback can start a motion: nothing moves until the robot is known.
@@ -193,10 +194,11 @@ class RobotLink:
         Go on from where the robot is: a motion held by the interlock, the robot back behind.
 
         The planner commands until it notices the robot gone (joint_states_timeout), so the
-        robot may stand a few steps back along the motion: at most the steps of one timeout
-        plus two. If the motion, replayed to the measured feed, agrees with every measured
-        joint, the planner holds the measured pose and goes on from there; otherwise the
-        disagreement stands (someone moved the robot). Tried once per measured pose.
+        robot may stand a few steps back along the motion: between where it was last seen
+        and the last command. If the motion, replayed to the measured feed, agrees with every
+        measured joint, the planner holds the measured pose and goes on from there; otherwise
+        the disagreement stands (someone moved the robot). Tried once per measured pose.
+        (Bounded by what the robot reported, not by time: a loaded computer notices late.)
         """
         measured = self.watch.measured
         key = round(measured.feed / self.watch.feed_tolerance)
@@ -205,10 +207,11 @@ class RobotLink:
         self._rewind_tried = key
         record, _ = self._session.journal_record()
         config = self._session.config
-        # No farther back than the planner can have commanded after the robot's last report.
-        reach = (self.watch.timeout / config.step_period + 2.0) * config.feed_step
-        behind = record['feed'] - measured.feed
-        if record['path'] is None or not -self.watch.feed_tolerance <= behind <= reach:
+        # Drives that lose their bridge stop between the robot's last report and the last
+        # command: never behind where the robot was last seen, never beyond the commands.
+        tolerance = self.watch.feed_tolerance
+        if record['path'] is None or self._last_seen_feed is None or not (
+                self._last_seen_feed - tolerance <= measured.feed <= record['feed'] + tolerance):
             return False
         feed = min(max(measured.feed, 0.0), config.stroke)
         follower, path, arrangement = self._session.replay(record, feed=feed)
@@ -285,6 +288,10 @@ class RobotLink:
 
     def _apply(self, verdict):
         previous = self.verdict
+        if verdict.reason.startswith(supervision.NOT_RESPONDING) and not \
+                previous.reason.startswith(supervision.NOT_RESPONDING):
+            self._last_seen_feed = (self.watch.measured.feed if self.watch.measured is not None
+                                    else None)
         self.verdict = verdict
         self._session.interlock(verdict.reason)
         if verdict.reason == previous.reason:
