@@ -27,6 +27,8 @@ import numpy as np
 import pytest
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
+from snake_path_follower.nodes.conversions import interleave
+from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
 from snake_path_follower.robot_description import RobotDescription
 from std_msgs.msg import String
@@ -97,6 +99,14 @@ class Rig:
         return self.ros.call(Trigger, f'planner/{name}', timeout=10.0)
 
 
+def silence(rig):
+    """Return the seconds without joint_states the planner reports (0 while they come)."""
+    reason = planner_status(rig.diagnostics)[1].get('robot', '')
+    if not reason.startswith('robot not responding: no joint_states for '):
+        return 0.0
+    return float(reason.split('for ')[1].split(' s')[0])
+
+
 def robot_ok(rig):
     """Tell whether the planner accepts the robot, and this test hears the robot too."""
     return planner_status(rig.diagnostics)[1].get('robot') == 'ok' and len(rig.states) > 0
@@ -165,8 +175,7 @@ def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
         assert values['robot'].startswith('robot not responding')
         # Once paused, nothing more is commanded while the robot says nothing.
         count = len(rig.feed)
-        wait_for(lambda: float(planner_status(rig.diagnostics)[1]['robot'].split('for ')[1]
-                               .split(' s')[0]) >= 1.5, DEADLINE, what='1.5 s of silence')
+        wait_for(lambda: silence(rig) >= 1.5, DEADLINE, what='1.5 s of silence')
         assert len(rig.feed) <= count + 1  # at most the step that was under way
         assert len(error_lines(planner.output(), 'robot not responding')) == 1
         robot.reporting.set()  # back, at the pose it was commanded
@@ -191,6 +200,12 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         level, values = planner_status(rig.diagnostics)
         assert level == DiagnosticStatus.ERROR and 'robot not responding' in values['robot']
         stood = rig.measured_feed()  # the robot's last report: where its drives stopped
+        last_command = float(values['feed_m'])
+        count = len(rig.feed)
+        # Paused and silent: a second without a bridge, nothing commanded but the step that
+        # was under way when the planner noticed.
+        wait_for(lambda: silence(rig) >= 1.5, DEADLINE, what='1.5 s without a bridge')
+        assert len(rig.feed) <= count + 1
         count = len(rig.feed)
         # The simulated robot (its own process) holds where it was, as real drives do. The
         # planner commanded on until it noticed (joint_states_timeout): it goes on from the
@@ -201,12 +216,16 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
             except AssertionError:
                 raise AssertionError(f'not following again: {planner_status(rig.diagnostics)}'
                                      f'\n{again.output()[-3000:]}\n{robot.output()[-2000:]}')
-            assert len(rig.feed) <= count + 1  # nothing was commanded while it was away
-            feed = [m.position[0] for m in rig.feed.messages[count:]]
-            # (this test's last joint_states may be a little older than the robot's stop)
-            assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
             wait_for(lambda: len(rig.feed) >= count + 10, DEADLINE, what='10 more steps')
-        assert len(error_lines(planner.output(), 'robot not responding')) == 1
+            feed = [m.position[0] for m in rig.feed.messages[count:]]
+            # On from the robot's pose, behind the last command (this test's last
+            # joint_states may be a little older than the robot's stop).
+            assert last_command - feed[0] > 0.005, (feed[:3], last_command)
+            assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
+            assert np.all(np.diff(feed) > 0) and np.max(np.diff(feed)) <= 0.005 + 1e-9
+        # Logged once per silence, not per check (a bridge starting up on a loaded machine
+        # may leave a second short gap before its encoders report).
+        assert 1 <= len(error_lines(planner.output(), 'robot not responding')) <= 2
         assert 'robot reports and agrees: commanding again' in planner.output()
         assert 'behind the last command, on the motion: rewound' in planner.output()
 
@@ -248,6 +267,20 @@ def by_stamp(joint_messages, feed_messages):
     return np.array([j for j, _ in pairs]), np.array([f for _, f in pairs])
 
 
+def offline_retraction(journal, feed):
+    """Return the core's joint commands by feed, retracting from `feed` along the journal."""
+    session = PlannerSession(PlannerConfig(step_period=STEP))
+    follower, path, arrangement = session.replay(journal, feed=feed)
+    pose = session.replayed_pose(arrangement)
+    session.restore(journal, follower, path, arrangement, (pose[0], pose[1], feed))
+    session.retract()
+    expected = {}
+    while session.state != 'idle':
+        command = session.step()
+        expected[round(command.feed, 9)] = interleave(command.pitch, command.yaw)
+    return expected
+
+
 def forward_at(joints, feeds, feed):
     """Return the forward motion's joint command at `feed`, interpolated between steps."""
     order = np.argsort(feeds, kind='stable')
@@ -266,7 +299,6 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
                      what='feed 0.2 m')
             planner.process.send_signal(signal.SIGKILL)
             planner.process.wait(DEADLINE)
-        wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
         forward_joints, forward_feed = by_stamp(rig.commands.messages, rig.feed.messages)
         # The bridge holds where its setpoint is when the commands stop: the last command
         # plus half a step at its velocity. (This test's recording may lag the planner.)
@@ -306,16 +338,23 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
             except AssertionError:
                 raise AssertionError(f'robot not home: measured {rig.measured_feed()}, planner '
                                      f'{planner_status(rig.diagnostics)[1]}') from None
-            wait_for(lambda: len(rig.commands) >= len(rig.feed), DEADLINE, what='commands in')
-            # Home along the traversed path: every retraction command is the forward motion's
-            # at that feed (interpolated between its 5 mm steps).
+            wait_for(lambda: rig.feed.last().position[0] == 0.0, DEADLINE, what='last command')
+            # Home along the traversed path: the retraction is exactly the core's, along the
+            # journal's path from the pose the planner held (commands paired by stamp; this
+            # test may miss a few of them under load, never a wrong one).
+            held_command = rig.feed.messages[0].position[0]
+            expected = offline_retraction(journal, held_command)
             joints, feeds = by_stamp(rig.commands.messages, rig.feed.messages)
-            back = [(j, f) for j, f in zip(joints, feeds) if f < held - 1e-9]
-            assert len(back) >= 30 and back[-1][1] == 0.0
-            assert np.all(np.diff([f for _, f in back]) < 0)
+            back = [(j, f) for j, f in zip(joints, feeds) if f < held_command]
+            assert back and back[-1][1] == 0.0 and np.all(np.diff([f for _, f in back]) < 0)
+            matched = [np.max(np.abs(j - expected[round(f, 9)])) for j, f in back
+                       if round(f, 9) in expected]
+            assert len(matched) >= 30 and max(matched) < 1e-9, (len(matched), max(matched))
+            # ... which is the way it came in: the forward commands (5 mm apart), within what
+            # the angles change between two of them.
             worst = max(np.max(np.abs(j - forward_at(forward_joints, forward_feed, f)))
                         for j, f in back if f <= forward_feed.max())
-            assert worst < 0.01, worst
+            assert worst < 0.05, worst
             assert planner.alive()
 
 
