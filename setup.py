@@ -10,10 +10,14 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # The simulated devices' EDS files: read by the package (the mock is built from them) and
+    # installed under share/ for users who point a CANopen tool at them.
+    package_data={PACKAGE + '.hardware': ['eds/*.eds']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + PACKAGE + '/eds', sorted(glob(PACKAGE + '/hardware/eds/*.eds'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -1,45 +1,43 @@
 """
 Simulated snake on a CAN bus (no ROS): CiA 402 drives and joint encoder modules.
 
-Every simulated device is a canopen `LocalNode` (SDO server, NMT slave) with the object
-dictionary of `object_layout`, on a python-can bus of its own on the same channel as the master
-(normally `virtual`), so the master's code path is exactly the one it runs on `can0`. A
-LocalNode neither consumes SYNC nor transmits PDOs, so this module does (ros2_canopen's fake
-slave has the same shape):
-- drives take controlword and target position from their RPDO (latched at the next SYNC, as
-  transmission type 1 says), walk the CiA 402 state machine, follow the target in OPERATION
-  ENABLED with a first-order lag (`mock_lag`) and a speed limit (`mock_speed_factor` times the
-  command limits), and answer every SYNC with their TPDO (statusword, actual position);
+Every simulated device is a CANopen device built from its EDS (`hardware/eds/`, or the files
+the configuration names in `drive_eds` / `encoder_eds`) by canopen.import_od: drives are
+`simulated.drive.Cia402Drive` (CiA 402 state machine by SDO or RPDO, CSP), encoder modules
+`simulated.encoder.EncoderModule`; both follow CiA 301 (`simulated.device`). They sit on a
+python-can bus of their own on the same channel as the master (normally `virtual`), so the
+master's code path is exactly the one it runs on `can0`, and any other CANopen master (e.g.
+canopen's BaseNode402) can drive them the same way. This module adds the physics and the SYNC:
+- at every SYNC the devices latch their synchronous RPDOs; a drive in OPERATION ENABLED and
+  CSP follows its target with a first-order lag (`mock_lag`) and a speed limit
+  (`mock_speed_factor` times the command limits); then every device sends the TPDOs its
+  transmission type asks for, packed from its object dictionary;
 - the joints take the angles the cable lengths imply (`CableModel.joint_angles`, the inverse
   cable model) with an optional cable-elasticity error (`mock_cable_elasticity`: that fraction
-  of every length change is lost to stretch); encoder modules send pitch and yaw every
-  `encoder_sync_divider`-th SYNC;
+  of every length change is lost to stretch), sampled when an encoder module sends;
 - heartbeats of all nodes come from one thread (not one per node), at the time written to 0x1017.
 Fault injection: `stop_heartbeat`, `silence_encoder`, `inject_fault` (EMCY + drive FAULT),
-`restore`. PDOs are handled only in NMT OPERATIONAL.
+`restore`.
 """
 
 import math
-import struct
 import threading
-import time
 
 import can
 import canopen
 import numpy as np
 
+from snake_path_follower.hardware import eds_files
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.simulated.device import HeartbeatProducer
+from snake_path_follower.hardware.simulated.drive import Cia402Drive
+from snake_path_follower.hardware.simulated.encoder import EncoderModule
 
 
-class _Drive:
-    def __init__(self, node, config):
-        self.node = node
-        self.config = config
-        self.state = ol.SWITCH_ON_DISABLED
-        self.controlword = 0
-        self.pending = None  # (controlword, target) received since the last SYNC
-        self.target = None
-        self.quick_stop_cycles = 0
+def device_eds(config):
+    """EDS files the simulated (drive, encoder) devices are built from."""
+    return (getattr(config, 'drive_eds', '') or str(eds_files.DRIVE_EDS),
+            getattr(config, 'encoder_eds', '') or str(eds_files.ENCODER_EDS))
 
 
 class MockRobot:
@@ -53,8 +51,7 @@ class MockRobot:
                                   receive_own_messages=False)
         self.network = canopen.Network(self.bus)
         self.network.NOTIFIER_CYCLE = 0.1
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self._lock = threading.RLock()
         self.dt = config.control_period
         self.model = config.cable_model()
         scalings = config.servo_scalings()
@@ -70,60 +67,38 @@ class MockRobot:
         self._max_step = np.abs(self._sign_cpm) * np.asarray(speed) * config.mock_speed_factor \
             * self.dt
         self._alpha = 1.0 - math.exp(-self.dt / config.mock_lag)
-        self._heartbeat_ms = {}
-        self.drives = []
-        for drive in config.drives:
-            node = self.network.create_node(drive.node_id, ol.drive_dictionary(drive.node_id))
-            self._take_heartbeat(node)
-            self.drives.append(_Drive(node, drive))
-        self.encoder_nodes = []
-        for encoder in config.encoders:
-            node = self.network.create_node(
-                encoder.node_id, ol.encoder_dictionary(encoder.node_id, 1))
-            self._take_heartbeat(node)
-            self.encoder_nodes.append((node, encoder))
+        drive_eds, encoder_eds = device_eds(config)
+        self.drives = [Cia402Drive(d.node_id, canopen.import_od(drive_eds, d.node_id),
+                                   self._lock) for d in config.drives]
+        self.encoders = [EncoderModule(e.node_id, canopen.import_od(encoder_eds, e.node_id),
+                                       self._lock) for e in config.encoders]
+        for device in self._devices():
+            self.network.add_node(device)
+        self.heartbeat = HeartbeatProducer(self.network, self._lock)
+        for device in self._devices():
+            self.heartbeat.add(device)
         self.joint_angles = (np.zeros(config.n_sections), np.zeros(config.n_sections))
-        self._silent_heartbeat = set()
-        self._silent_encoder = set()
-        self._sync_count = 0
         self.syncs = 0
-        self._heartbeat_thread = None
 
-    def _all_nodes(self):
-        return [d.node for d in self.drives] + [node for node, _ in self.encoder_nodes]
-
-    def _take_heartbeat(self, node):
-        """Handle 0x1017 here (one heartbeat thread for all nodes, not one task per node)."""
-        node._write_callbacks.remove(node.nmt.on_write)
-        node.add_write_callback(
-            lambda index, data, node_id=node.id, **_: self._on_write(node_id, index, data))
-
-    def _on_write(self, node_id, index, data):
-        if index == ol.HEARTBEAT_PRODUCER_TIME:
-            self._heartbeat_ms[node_id], = struct.unpack_from('<H', data)
+    def _devices(self):
+        return self.drives + self.encoders
 
     # --- life cycle ----------------------------------------------------------------------
     def start(self):
-        """Connect, boot every node (boot-up message, PRE-OPERATIONAL), start heartbeats."""
+        """Connect, power every device on (boot-up message, PRE-OPERATIONAL), heartbeats."""
         self.network.connect()
-        for drive in self.drives:
-            self.network.subscribe(drive.config.rpdo_cob_id,
-                                   lambda _id, data, _t, d=drive: self._on_rpdo(d, data))
         self.network.subscribe(ol.SYNC_COB_ID, self._on_sync)
-        for node in self._all_nodes():
-            node.nmt.state = 'INITIALISING'  # sends the boot-up message
-            node.nmt._state = ol.NMT_STATE_PRE_OPERATIONAL
-        self._stop.clear()
-        self._heartbeat_thread = threading.Thread(target=self._heartbeats, name='mock_heartbeat',
-                                                  daemon=True)
-        self._heartbeat_thread.start()
+        with self._lock:
+            for i, drive in enumerate(self.drives):
+                drive.set_position(self.positions[i])
+            for device in self._devices():
+                device.boot()
+        self.heartbeat.start()
         return self
 
     def stop(self):
         """Stop heartbeats and the bus listener."""
-        self._stop.set()
-        if self._heartbeat_thread is not None:
-            self._heartbeat_thread.join(timeout=2.0)
+        self.heartbeat.stop()
         if self.network.notifier is not None:
             self.network.notifier.stop(1.0)
         if self._own_bus:
@@ -136,127 +111,76 @@ class MockRobot:
         self.stop()
 
     # --- fault injection -------------------------------------------------------------------
+    def _device(self, devices, node_id, what):
+        for device in devices:
+            if device.id == node_id:
+                return device
+        raise KeyError(f'no simulated {what} with node id {node_id}')
+
     def stop_heartbeat(self, node_id):
         """Make the node stop sending heartbeats (it keeps its PDOs)."""
-        with self._lock:
-            self._silent_heartbeat.add(node_id)
+        self._device(self._devices(), node_id, 'node')
+        self.heartbeat.silence(node_id)
 
     def silence_encoder(self, node_id):
         """Make the encoder module stop sending its TPDO (heartbeat goes on)."""
+        encoder = self._device(self.encoders, node_id, 'encoder module')
         with self._lock:
-            self._silent_encoder.add(node_id)
+            encoder.silent = True
 
     def inject_fault(self, node_id, code=0x2310):
         """Put a drive into FAULT with an EMCY (default 0x2310: continuous over-current)."""
-        with self._lock:
-            for drive in self.drives:
-                if drive.node.id == node_id:
-                    drive.state = ol.FAULT
-                    drive.target = None
-                    drive.node.emcy.send(code, 0x01)
-                    return
-        raise KeyError(f'no simulated drive with node id {node_id}')
+        self._device(self.drives, node_id, 'drive').fault(code)
 
     def restore(self, node_id=None):
         """End heartbeat and encoder silence (for one node or all)."""
         with self._lock:
-            for silent in (self._silent_heartbeat, self._silent_encoder):
-                if node_id is None:
-                    silent.clear()
-                else:
-                    silent.discard(node_id)
+            for device in self._devices():
+                if node_id is None or device.id == node_id:
+                    self.heartbeat.silence(device.id, False)
+            for encoder in self.encoders:
+                if node_id is None or encoder.id == node_id:
+                    encoder.silent = False
 
     def drive_state(self, node_id):
         """Return the CiA 402 state of a simulated drive."""
+        drive = self._device(self.drives, node_id, 'drive')
         with self._lock:
-            return next(d.state for d in self.drives if d.node.id == node_id)
+            return drive.state
 
-    # --- bus callbacks (the mock's Notifier thread) ---------------------------------------
-    def _on_rpdo(self, drive, data):
-        if drive.node.nmt._state != ol.NMT_STATE_OPERATIONAL or len(data) < ol.DRIVE_RPDO.size:
-            return
-        with self._lock:
-            drive.pending = ol.DRIVE_RPDO.unpack_from(data)
-
-    def _apply_controlword(self, drive, controlword):
-        """Run the CiA 402 device state machine: one transition per received controlword."""
-        state = drive.state
-        previous = drive.controlword
-        drive.controlword = controlword
-        if state == ol.FAULT:
-            if controlword & ol.CW_BIT_FAULT_RESET and not previous & ol.CW_BIT_FAULT_RESET:
-                drive.state = ol.SWITCH_ON_DISABLED
-                drive.node.emcy.reset()
-            return
-        if state == ol.QUICK_STOP_ACTIVE:
-            if not controlword & ol.CW_BIT_ENABLE_VOLTAGE:
-                drive.state = ol.SWITCH_ON_DISABLED
-            return
-        if not controlword & ol.CW_BIT_ENABLE_VOLTAGE:
-            drive.state = ol.SWITCH_ON_DISABLED
-            return
-        if not controlword & ol.CW_BIT_QUICK_STOP:
-            if state == ol.OPERATION_ENABLED:
-                drive.state = ol.QUICK_STOP_ACTIVE
-                drive.quick_stop_cycles = 3
-            else:
-                drive.state = ol.SWITCH_ON_DISABLED
-            return
-        command = controlword & 0x0F
-        if command == ol.CW_SHUTDOWN & 0x0F:
-            if state in (ol.SWITCH_ON_DISABLED, ol.SWITCHED_ON, ol.OPERATION_ENABLED):
-                drive.state = ol.READY_TO_SWITCH_ON
-        elif command == ol.CW_SWITCH_ON:
-            if state == ol.READY_TO_SWITCH_ON:
-                drive.state = ol.SWITCHED_ON
-            elif state == ol.OPERATION_ENABLED:
-                drive.state = ol.SWITCHED_ON  # disable operation
-        elif command == ol.CW_ENABLE_OPERATION:
-            if state == ol.SWITCHED_ON:
-                drive.state = ol.OPERATION_ENABLED
-                drive.target = None
-
+    # --- SYNC (the mock's Notifier thread) ------------------------------------------------
     def _on_sync(self, _cob_id, _data, _timestamp):
         with self._lock:
             self.syncs += 1
-            self._sync_count += 1
-            frames = []
             active = np.zeros(len(self.drives), dtype=bool)
             targets = self.positions.copy()
             for i, drive in enumerate(self.drives):
-                if drive.node.nmt._state != ol.NMT_STATE_OPERATIONAL:
-                    continue
-                if drive.pending is not None:
-                    controlword, target = drive.pending
-                    drive.pending = None
-                    self._apply_controlword(drive, controlword)
-                    if drive.state == ol.OPERATION_ENABLED:
-                        drive.target = target
-                if drive.state == ol.QUICK_STOP_ACTIVE:
-                    drive.quick_stop_cycles -= 1
-                    if drive.quick_stop_cycles <= 0:
-                        drive.state = ol.SWITCH_ON_DISABLED
-                if drive.state == ol.OPERATION_ENABLED and drive.target is not None:
+                drive.sync_received()
+                drive.sync_tick()
+                target = drive.setpoint()
+                if target is not None:
                     active[i] = True
-                    targets[i] = drive.target
+                    targets[i] = target
             step = np.clip((targets - self.positions) * self._alpha, -self._max_step,
                            self._max_step)
             self.positions = np.where(active, self.positions + step, self.positions)
             for i, drive in enumerate(self.drives):
-                if drive.node.nmt._state == ol.NMT_STATE_OPERATIONAL:
-                    statusword = ol.STATUSWORD_OF_STATE[drive.state] | ol.SW_REMOTE
-                    frames.append((drive.config.tpdo_cob_id, ol.DRIVE_TPDO.pack(
-                        statusword, ol.clamp_int32(self.positions[i]))))
-            if self._sync_count >= int(self.config.encoder_sync_divider):
-                self._sync_count = 0
-                frames += self._encoder_frames()
+                drive.set_position(self.positions[i])
+            frames = []
+            for drive in self.drives:
+                frames += drive.tpdo_frames(drive.tpdos_due())
+            due = [(encoder, encoder.tpdos_due()) for encoder in self.encoders]
+            if any(pdos for _, pdos in due):
+                self._sample_encoders()
+            for encoder, pdos in due:
+                frames += encoder.tpdo_frames(pdos)
         for cob_id, data in frames:
             try:
                 self.network.send_message(cob_id, data)
             except can.CanError:
                 pass  # a real device drops a frame it cannot send
 
-    def _encoder_frames(self):
+    def _sample_encoders(self):
         n = self.config.n_sections
         change = self._pretension[:-1] - (self.positions[:-1] - self._zero[:-1]) \
             / self._sign_cpm[:-1]
@@ -272,34 +196,5 @@ class MockRobot:
         angles = np.empty(2 * n)
         angles[0::2], angles[1::2] = pitch, yaw
         counts = zero + sign * angles * self.config.encoder_counts_per_rad
-        frames = []
-        for j, (node, encoder) in enumerate(self.encoder_nodes):
-            if node.nmt._state != ol.NMT_STATE_OPERATIONAL or node.id in self._silent_encoder:
-                continue
-            frames.append((encoder.tpdo_cob_id, ol.ENCODER_TPDO.pack(
-                ol.clamp_int32(counts[2 * j]), ol.clamp_int32(counts[2 * j + 1]))))
-        return frames
-
-    def _heartbeats(self):
-        """One thread for every node's heartbeat (period = the node's 0x1017)."""
-        due = {}
-        while not self._stop.is_set():
-            now = time.monotonic()
-            wait = 0.05
-            for node in self._all_nodes():
-                period = self._heartbeat_ms.get(node.id, 0) / 1000.0
-                if period <= 0:
-                    continue
-                next_time = due.get(node.id, now)
-                if now >= next_time:
-                    due[node.id] = max(next_time + period, now)
-                    with self._lock:
-                        silent = node.id in self._silent_heartbeat
-                    if not silent:
-                        try:
-                            self.network.send_message(ol.HEARTBEAT_BASE + node.id,
-                                                      [node.nmt._state])
-                        except can.CanError:
-                            pass
-                wait = min(wait, due[node.id] - now)
-            self._stop.wait(max(wait, 0.001))
+        for j, encoder in enumerate(self.encoders):
+            encoder.set_angles(counts[2 * j], counts[2 * j + 1])

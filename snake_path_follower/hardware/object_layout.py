@@ -69,14 +69,18 @@ TRANSMISSION_SYNC = 1  # synchronous, every SYNC
 # Object indices
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
+COB_ID_SYNC = 0x1005  # U32: the SYNC this device consumes
 COMMUNICATION_CYCLE_PERIOD = 0x1006  # U32, us
+COB_ID_EMCY = 0x1014  # U32
 HEARTBEAT_PRODUCER_TIME = 0x1017  # U16, ms
+IDENTITY = 0x1018  # :01 vendor id, :02 product code, :03 revision, :04 serial number (U32)
 RPDO1_COMMUNICATION = 0x1400  # :01 COB-ID (U32), :02 transmission type (U8)
 RPDO1_MAPPING = 0x1600  # :00 number of entries (U8), :01.. entries (U32)
 TPDO1_COMMUNICATION = 0x1800  # :01 COB-ID, :02 transmission type, :03 inhibit, :05 event timer
 TPDO1_MAPPING = 0x1A00
 
 # --- CiA 402 drive profile -------------------------------------------------------------
+ERROR_CODE = 0x603F  # U16: the code of the last fault (0 = none)
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
 QUICK_STOP_OPTION_CODE = 0x605A
@@ -86,11 +90,18 @@ POSITION_ACTUAL_VALUE = 0x6064
 TARGET_POSITION = 0x607A
 SOFTWARE_POSITION_LIMIT = 0x607D  # :01 min, :02 max (I32)
 INTERPOLATION_TIME_PERIOD = 0x60C2  # :01 value (U8), :02 index (I8)
+SUPPORTED_DRIVE_MODES = 0x6502  # U32: bit (mode - 1) set for every supported mode 1..10
 
 MODE_CSP = 8
 DEVICE_TYPE_SERVO = 0x00020192  # CiA 402, servo drive
 DEVICE_TYPE_ENCODER = 0x00000196  # CiA 406 style
 QUICK_STOP_RAMP_THEN_DISABLED = 2
+SUPPORTED_MODES_CSP = 1 << (MODE_CSP - 1)  # 0x6502 of a drive that offers CSP only
+# Identity (0x1018) of the simulated devices: vendor 0 is "unassigned" in CiA's vendor list.
+VENDOR_ID = 0x00000000
+PRODUCT_DRIVE = 0x00000402
+PRODUCT_ENCODER = 0x00000406
+REVISION = 0x00010000
 
 # Encoder module (manufacturer-specific)
 JOINT_ANGLE = 0x2100  # :01 pitch (I32 counts), :02 yaw (I32 counts)
@@ -120,6 +131,8 @@ SW_SWITCH_ON_DISABLED = 0x0040
 SW_WARNING = 0x0080
 SW_REMOTE = 0x0200
 SW_TARGET_REACHED = 0x0400
+SW_INTERNAL_LIMIT_ACTIVE = 0x0800  # the target was cut to the software position limits
+SW_FOLLOWS_TARGET = 0x1000  # CSP: the drive follows the target position (bit 12)
 SW_FOLLOWING_ERROR = 0x2000
 
 NOT_READY_TO_SWITCH_ON = 'NOT READY TO SWITCH ON'
@@ -171,6 +184,45 @@ INT32_MAX = 2 ** 31 - 1
 DRIVE_RPDO_MAPPING = ((CONTROLWORD, 0, 16), (TARGET_POSITION, 0, 32))
 DRIVE_TPDO_MAPPING = ((STATUSWORD, 0, 16), (POSITION_ACTUAL_VALUE, 0, 32))
 ENCODER_TPDO_MAPPING = ((JOINT_ANGLE, 1, 32), (JOINT_ANGLE, 2, 32))
+
+
+# What the master needs of a device (checked against a drive's EDS by eds_check):
+# (index, subindex, data type, access the master needs ('r', 'w', 'rw'), PDO it is mapped to
+# (None, 'rpdo', 'tpdo'), what the master does with it).
+_U8, _U16, _U32 = datatypes.UNSIGNED8, datatypes.UNSIGNED16, datatypes.UNSIGNED32
+_I8, _I16, _I32 = datatypes.INTEGER8, datatypes.INTEGER16, datatypes.INTEGER32
+
+
+def _pdo_requirements(communication, mapping, entries, direction):
+    return (
+        (communication, 1, _U32, 'w', None, f'{direction} COB-ID (disabled while mapped)'),
+        (communication, 2, _U8, 'w', None, f'{direction} transmission type'),
+        (mapping, 0, _U8, 'w', None, f'{direction}: number of mapped objects'),
+    ) + tuple((mapping, sub, _U32, 'w', None, f'{direction} mapping entry {sub}')
+              for sub in range(1, len(entries) + 1))
+
+
+DRIVE_REQUIREMENTS = (
+    (HEARTBEAT_PRODUCER_TIME, 0, _U16, 'w', None, 'heartbeat_period'),
+    *_pdo_requirements(RPDO1_COMMUNICATION, RPDO1_MAPPING, DRIVE_RPDO_MAPPING, 'RPDO1'),
+    *_pdo_requirements(TPDO1_COMMUNICATION, TPDO1_MAPPING, DRIVE_TPDO_MAPPING, 'TPDO1'),
+    (INTERPOLATION_TIME_PERIOD, 1, _U8, 'w', None, 'SYNC period: value'),
+    (INTERPOLATION_TIME_PERIOD, 2, _I8, 'w', None, 'SYNC period: power of ten'),
+    (QUICK_STOP_OPTION_CODE, 0, _I16, 'w', None, '2: quick stop ramp, then disabled'),
+    (SOFTWARE_POSITION_LIMIT, 1, _I32, 'w', None, 'cable_travel / feed_travel minimum'),
+    (SOFTWARE_POSITION_LIMIT, 2, _I32, 'w', None, 'cable_travel / feed_travel maximum'),
+    (MODES_OF_OPERATION, 0, _I8, 'rw', None, 'set to 8 (CSP) and read back'),
+    (CONTROLWORD, 0, _U16, 'w', 'rpdo', 'state machine, every SYNC'),
+    (TARGET_POSITION, 0, _I32, 'w', 'rpdo', 'CSP setpoint, every SYNC'),
+    (STATUSWORD, 0, _U16, 'r', 'tpdo', 'state, every SYNC'),
+    (POSITION_ACTUAL_VALUE, 0, _I32, 'r', 'tpdo', 'cable length / feed, every SYNC'),
+)
+ENCODER_REQUIREMENTS = (
+    (HEARTBEAT_PRODUCER_TIME, 0, _U16, 'w', None, 'heartbeat_period'),
+    *_pdo_requirements(TPDO1_COMMUNICATION, TPDO1_MAPPING, ENCODER_TPDO_MAPPING, 'TPDO1'),
+    (JOINT_ANGLE, 1, _I32, 'r', 'tpdo', 'pitch, every encoder_sync_divider-th SYNC'),
+    (JOINT_ANGLE, 2, _I32, 'r', 'tpdo', 'yaw, every encoder_sync_divider-th SYNC'),
+)
 
 
 def decode_state(statusword):
@@ -241,12 +293,15 @@ def clamp_int32(value):
 
 
 # --- object dictionaries built in code (used by the master's RemoteNodes and the mock) ---
-def _variable(name, index, subindex, data_type, access='rw', default=0, mappable=False):
+def _variable(name, index, subindex, data_type, access='rw', default=0, mappable=False,
+              low=None, high=None):
     variable = canopen.objectdictionary.ODVariable(name, index, subindex)
     variable.data_type = data_type
     variable.access_type = access
     variable.default = default
     variable.pdo_mappable = mappable
+    variable.min = low
+    variable.max = high
     return variable
 
 
@@ -273,28 +328,37 @@ def _pdo_records(od, communication, mapping, cob_id, transmission_type, entries)
     od.add_object(_record('PDO mapping parameter', mapping, members))
 
 
-def _communication_objects(od, node_id, device_type):
-    od.add_object(_variable('Device type', DEVICE_TYPE, 0, datatypes.UNSIGNED32, 'ro',
-                            device_type))
-    od.add_object(_variable('Error register', ERROR_REGISTER, 0, datatypes.UNSIGNED8, 'ro', 0,
-                            True))
+def _communication_objects(od, node_id, device_type, product_code):
+    u8, u32 = datatypes.UNSIGNED8, datatypes.UNSIGNED32
+    od.add_object(_variable('Device type', DEVICE_TYPE, 0, u32, 'ro', device_type))
+    od.add_object(_variable('Error register', ERROR_REGISTER, 0, u8, 'ro', 0, True))
+    od.add_object(_variable('COB-ID SYNC', COB_ID_SYNC, 0, u32, 'rw', SYNC_COB_ID))
     od.add_object(_variable('Communication cycle period', COMMUNICATION_CYCLE_PERIOD, 0,
-                            datatypes.UNSIGNED32, 'rw', 0))
+                            u32, 'rw', 0))
+    od.add_object(_variable('COB-ID EMCY', COB_ID_EMCY, 0, u32, 'rw', EMCY_BASE + node_id))
     od.add_object(_variable('Producer heartbeat time', HEARTBEAT_PRODUCER_TIME, 0,
                             datatypes.UNSIGNED16, 'rw', 0))
+    od.add_object(_record('Identity object', IDENTITY, [
+        _variable('Highest sub-index supported', IDENTITY, 0, u8, 'const', 4),
+        _variable('Vendor-ID', IDENTITY, 1, u32, 'ro', VENDOR_ID),
+        _variable('Product code', IDENTITY, 2, u32, 'ro', product_code),
+        _variable('Revision number', IDENTITY, 3, u32, 'ro', REVISION),
+        _variable('Serial number', IDENTITY, 4, u32, 'ro', 0),
+    ]))
 
 
 def drive_dictionary(node_id):
     """Object dictionary of a CiA 402 drive with the PDO layout above (defaults = layout)."""
     od = canopen.ObjectDictionary()
     od.node_id = node_id
-    _communication_objects(od, node_id, DEVICE_TYPE_SERVO)
+    _communication_objects(od, node_id, DEVICE_TYPE_SERVO, PRODUCT_DRIVE)
     i8, i16, i32 = datatypes.INTEGER8, datatypes.INTEGER16, datatypes.INTEGER32
-    u8, u16 = datatypes.UNSIGNED8, datatypes.UNSIGNED16
+    u8, u16, u32 = datatypes.UNSIGNED8, datatypes.UNSIGNED16, datatypes.UNSIGNED32
+    od.add_object(_variable('Error code', ERROR_CODE, 0, u16, 'ro', 0, True))
     od.add_object(_variable('Controlword', CONTROLWORD, 0, u16, 'rw', 0, True))
     od.add_object(_variable('Statusword', STATUSWORD, 0, u16, 'ro', 0, True))
     od.add_object(_variable('Quick stop option code', QUICK_STOP_OPTION_CODE, 0, i16, 'rw',
-                            QUICK_STOP_RAMP_THEN_DISABLED))
+                            QUICK_STOP_RAMP_THEN_DISABLED, low=0, high=8))
     od.add_object(_variable('Modes of operation', MODES_OF_OPERATION, 0, i8, 'rw', 0, True))
     od.add_object(_variable('Modes of operation display', MODES_OF_OPERATION_DISPLAY, 0, i8,
                             'ro', 0, True))
@@ -308,9 +372,13 @@ def drive_dictionary(node_id):
     ]))
     od.add_object(_record('Interpolation time period', INTERPOLATION_TIME_PERIOD, [
         _variable('Highest sub-index supported', INTERPOLATION_TIME_PERIOD, 0, u8, 'const', 2),
-        _variable('Interpolation time period value', INTERPOLATION_TIME_PERIOD, 1, u8, 'rw', 1),
-        _variable('Interpolation time index', INTERPOLATION_TIME_PERIOD, 2, i8, 'rw', -3),
+        _variable('Interpolation time period value', INTERPOLATION_TIME_PERIOD, 1, u8, 'rw', 1,
+                  low=1),
+        _variable('Interpolation time index', INTERPOLATION_TIME_PERIOD, 2, i8, 'rw', -3,
+                  low=-6, high=-3),
     ]))
+    od.add_object(_variable('Supported drive modes', SUPPORTED_DRIVE_MODES, 0, u32, 'ro',
+                            SUPPORTED_MODES_CSP))
     _pdo_records(od, RPDO1_COMMUNICATION, RPDO1_MAPPING, RPDO1_BASE + node_id,
                  TRANSMISSION_SYNC, DRIVE_RPDO_MAPPING)
     _pdo_records(od, TPDO1_COMMUNICATION, TPDO1_MAPPING, TPDO1_BASE + node_id,
@@ -322,7 +390,7 @@ def encoder_dictionary(node_id, sync_divider=1):
     """Object dictionary of a joint encoder module (pitch and yaw in TPDO1)."""
     od = canopen.ObjectDictionary()
     od.node_id = node_id
-    _communication_objects(od, node_id, DEVICE_TYPE_ENCODER)
+    _communication_objects(od, node_id, DEVICE_TYPE_ENCODER, PRODUCT_ENCODER)
     i32, u8 = datatypes.INTEGER32, datatypes.UNSIGNED8
     od.add_object(_record('Joint angle', JOINT_ANGLE, [
         _variable('Highest sub-index supported', JOINT_ANGLE, 0, u8, 'const', 2),

@@ -1,0 +1,421 @@
+"""
+A CiA 301 device on canopen's LocalNode: NMT slave, SDO server, PDOs, EMCY, heartbeat.
+
+canopen's LocalNode is an SDO server with an object dictionary; what CiA 301 asks of a device
+beyond that lives here, in one class, with the reason for every departure from LocalNode:
+- NMT (`_DeviceNmt`): reset node / reset communication restore the object dictionary and send
+  the boot-up message, then PRE-OPERATIONAL (canopen 2.4.1's NmtSlave only sets its state to
+  0 and never boots again); no SDO answer in STOPPED; PDOs only in OPERATIONAL.
+- SDO writes (`set_data`, overriding LocalNode's): access type, length and the limits of the
+  EDS (LowLimit/HighLimit) are checked, and the PDO rules of CiA 301: a COB-ID changes only
+  while the PDO is disabled (bit 31), a mapping only while its PDO is disabled and its
+  sub-index 0 is 0, and a mapping is accepted only if every entry is mappable, has the
+  object's length and fits into 8 bytes. Each refusal is an SDO abort with the CiA 301 code.
+  The device's own behaviour (e.g. the CiA 402 state machine) hooks in through
+  `check_write` (may abort) and `written`. LocalNode's write callbacks are not used.
+- PDOs from the mapping in the object dictionary (what the master wrote by SDO, or the EDS
+  default), not from a fixed layout: an RPDO is decoded by 0x1600, a TPDO packed by 0x1A00.
+  Synchronous RPDOs (transmission type 0-240) are applied at the next SYNC, asynchronous
+  ones (254, 255) at once; a synchronous TPDO (type N = 1-240) goes out every Nth SYNC
+  counted from NMT start, type 0 at a SYNC when its data changed. An RPDO shorter than its
+  mapping is not processed and answered by EMCY 0x8210. canopen's PDO classes are for the
+  master's side (they neither consume SYNC nor follow a remote mapping), so they are unused.
+- Heartbeat: one thread for every simulated node (`HeartbeatProducer`), not one periodic
+  task per node as canopen's NmtSlave starts, at the time written to 0x1017.
+All bus callbacks run in the network's Notifier thread; state shared with other threads
+(fault injection, the heartbeat thread) is guarded by the lock the owner passes in.
+"""
+
+import logging
+import threading
+import time
+
+import can
+import canopen
+from canopen.nmt import NMT_STATES, NmtSlave
+from canopen.objectdictionary import NUMBER_TYPES, ODVariable
+from canopen.sdo import SdoAbortedError, SdoServer
+
+from snake_path_follower.hardware import object_layout as ol
+
+LOG = logging.getLogger(__name__)
+
+# SDO abort codes (CiA 301, table "SDO abort codes").
+ABORT_UNSUPPORTED_ACCESS = 0x06010000
+ABORT_WRITE_ONLY = 0x06010001
+ABORT_READ_ONLY = 0x06010002
+ABORT_NOT_IN_OD = 0x06020000
+ABORT_NOT_MAPPABLE = 0x06040041
+ABORT_PDO_TOO_LONG = 0x06040042
+ABORT_LENGTH_MISMATCH = 0x06070010
+ABORT_NO_SUBINDEX = 0x06090011
+ABORT_INVALID_VALUE = 0x06090030
+ABORT_VALUE_TOO_HIGH = 0x06090031
+ABORT_VALUE_TOO_LOW = 0x06090032
+ABORT_DEVICE_STATE = 0x08000022
+
+EMCY_PDO_LENGTH = 0x8210  # PDO not processed due to length error
+STATE_CODE = {name: code for code, name in NMT_STATES.items()}
+_NMT_COMMAND_STATE = {ol.NMT_START: ol.NMT_STATE_OPERATIONAL, ol.NMT_STOP: ol.NMT_STATE_STOPPED,
+                      ol.NMT_PRE_OPERATIONAL: ol.NMT_STATE_PRE_OPERATIONAL}
+_PDO_PAIRS = 4  # RPDO/TPDO 1..4 are looked for in the object dictionary
+
+
+class _DeviceNmt(NmtSlave):
+    """NMT state of a simulated device; commands and boot-up are the device's (see module)."""
+
+    def __init__(self, device):
+        super().__init__(device.id, device)
+        self._device = device
+
+    def on_command(self, can_id, data, timestamp):
+        if len(data) >= 2 and data[1] in (0, self.id):
+            self._device.on_nmt_command(data[0])
+
+    def enter(self, state_code):
+        """Take NMT state `state_code` (heartbeat byte), through canopen's public state API."""
+        command = {ol.NMT_STATE_OPERATIONAL: 'OPERATIONAL', ol.NMT_STATE_STOPPED: 'STOPPED',
+                   ol.NMT_STATE_PRE_OPERATIONAL: 'PRE-OPERATIONAL',
+                   ol.NMT_STATE_BOOTUP: 'INITIALISING'}[state_code]
+        canopen.nmt.NmtBase.send_command(self, canopen.nmt.NMT_COMMANDS[command])
+
+    # The heartbeat comes from the shared HeartbeatProducer, not from a task per node.
+    def start_heartbeat(self, heartbeat_time_ms):
+        pass
+
+    def stop_heartbeat(self):
+        pass
+
+    def update_heartbeat(self):
+        pass
+
+
+class _DeviceSdoServer(SdoServer):
+    """canopen's SDO server, silent while the device is STOPPED (CiA 301 NMT state table)."""
+
+    def on_request(self, can_id, data, timestamp):
+        if self._node.nmt_state != ol.NMT_STATE_STOPPED:
+            super().on_request(can_id, data, timestamp)
+
+
+class _Pdo:
+    """One PDO as the object dictionary configures it now."""
+
+    def __init__(self, device, number, receive):
+        self.device = device
+        self.receive = receive
+        base = ol.RPDO1_COMMUNICATION if receive else ol.TPDO1_COMMUNICATION
+        self.communication = base + number - 1
+        self.mapping = self.communication + 0x200
+        self.pending = None  # synchronous RPDO data received since the last SYNC
+        self.sync_count = 0
+        self.last_data = None
+
+    @property
+    def cob_id(self):
+        return self.device.value(self.communication, 1)
+
+    @property
+    def valid(self):
+        return not self.cob_id & ol.PDO_COB_ID_INVALID
+
+    @property
+    def transmission_type(self):
+        return self.device.value(self.communication, 2)
+
+    def entries(self):
+        count = self.device.value(self.mapping, 0)
+        return [_split_entry(self.device.value(self.mapping, sub)) for sub in range(1, count + 1)]
+
+
+def _split_entry(entry):
+    return entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+
+
+class HeartbeatProducer:
+    """One thread that sends the heartbeat of every registered device at its 0x1017 time."""
+
+    def __init__(self, network, lock):
+        self._network = network
+        self._lock = lock
+        self._devices = []
+        self._silent = set()
+        self._stop = threading.Event()
+        self._thread = None
+
+    def add(self, device):
+        self._devices.append(device)
+
+    def silence(self, node_id, silent=True):
+        with self._lock:
+            (self._silent.add if silent else self._silent.discard)(node_id)
+
+    def start(self):
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='simulated_heartbeat',
+                                        daemon=True)
+        self._thread.start()
+
+    def stop(self):
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def _run(self):
+        due = {}
+        while not self._stop.is_set():
+            now = time.monotonic()
+            wait = 0.05
+            for device in self._devices:
+                with self._lock:
+                    period = device.value(ol.HEARTBEAT_PRODUCER_TIME) / 1000.0 \
+                        if device.has(ol.HEARTBEAT_PRODUCER_TIME) else 0.0
+                    state = device.nmt_state
+                    silent = device.id in self._silent
+                if period <= 0 or state == ol.NMT_STATE_BOOTUP:
+                    due.pop(device.id, None)
+                    continue
+                next_time = due.get(device.id, now)
+                if now >= next_time:
+                    due[device.id] = max(next_time + period, now)
+                    if not silent:
+                        try:
+                            self._network.send_message(ol.HEARTBEAT_BASE + device.id, [state])
+                        except can.CanError:
+                            pass  # a real device drops a frame it cannot send
+                wait = min(wait, due[device.id] - now)
+            self._stop.wait(max(wait, 0.001))
+
+
+class SimulatedDevice(canopen.LocalNode):
+    """A CiA 301 device (see the module docstring); subclasses add their profile."""
+
+    def __init__(self, node_id, object_dictionary, lock):
+        """Create the device from an object dictionary (e.g. canopen.import_od of an EDS)."""
+        super().__init__(node_id, object_dictionary)
+        self.lock = lock
+        self.nmt = _DeviceNmt(self)
+        self.sdo = _DeviceSdoServer(ol.SDO_RX_BASE + node_id, ol.SDO_TX_BASE + node_id, self)
+        self.rpdos = [_Pdo(self, n, True) for n in range(1, _PDO_PAIRS + 1)
+                      if ol.RPDO1_COMMUNICATION + n - 1 in self.object_dictionary]
+        self.tpdos = [_Pdo(self, n, False) for n in range(1, _PDO_PAIRS + 1)
+                      if ol.TPDO1_COMMUNICATION + n - 1 in self.object_dictionary]
+        self._rpdo_callbacks = {}  # cob_id -> callback subscribed on the network
+        self.emcy_frames = []  # (code, register) sent, newest last
+
+    # --- object dictionary access of the device itself ------------------------------------
+    def has(self, index, subindex=0):
+        if index not in self.object_dictionary:
+            return False
+        obj = self.object_dictionary[index]
+        return isinstance(obj, ODVariable) or subindex in obj
+
+    def variable(self, index, subindex=0):
+        if index not in self.object_dictionary:
+            raise SdoAbortedError(ABORT_NOT_IN_OD)
+        obj = self.object_dictionary[index]
+        if not isinstance(obj, ODVariable):
+            if subindex not in obj:
+                raise SdoAbortedError(ABORT_NO_SUBINDEX)
+            obj = obj[subindex]
+        return obj
+
+    def value(self, index, subindex=0, missing=None):
+        """Return an object's value (its EDS default until written); `missing` if absent."""
+        if not self.has(index, subindex):
+            return missing
+        return self.variable(index, subindex).decode_raw(self.get_data(index, subindex))
+
+    def store(self, index, subindex, value):
+        """Set an object from inside the device (no SDO rules); absent objects are skipped."""
+        if self.has(index, subindex):
+            self.data_store.setdefault(index, {})[subindex] = \
+                self.variable(index, subindex).encode_raw(value)
+
+    # --- SDO writes (also the path of RPDO data) ------------------------------------------
+    def set_data(self, index, subindex, data, check_writable=False):
+        """Write an object as CiA 301 allows, or raise SdoAbortedError (see module)."""
+        with self.lock:
+            obj = self.variable(index, subindex)
+            if check_writable and not obj.writable:
+                raise SdoAbortedError(ABORT_READ_ONLY)
+            if obj.data_type in NUMBER_TYPES and 8 * len(data) != len(obj):
+                raise SdoAbortedError(ABORT_LENGTH_MISMATCH)
+            value = obj.decode_raw(bytes(data))
+            if obj.data_type in NUMBER_TYPES:
+                if obj.min is not None and value < obj.min:
+                    raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
+                if obj.max is not None and value > obj.max:
+                    raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
+            self._check_pdo_write(index, subindex, value)
+            self.check_write(index, subindex, value)
+            self.data_store.setdefault(index, {})[subindex] = bytes(data)
+            if any(index == pdo.communication and subindex == 1 for pdo in self.rpdos):
+                self._subscribe_rpdos()
+            self.written(index, subindex, value)
+
+    def check_write(self, index, subindex, value):
+        """Refuse a write the device's profile does not allow (raise SdoAbortedError)."""
+
+    def written(self, index, subindex, value):
+        """React to a written object (profile behaviour)."""
+
+    def _check_pdo_write(self, index, subindex, value):
+        for pdo in self.rpdos + self.tpdos:
+            if index == pdo.communication and subindex == 1:
+                if pdo.valid and not value & ol.PDO_COB_ID_INVALID and \
+                        (value ^ pdo.cob_id) & 0x7FF:
+                    raise SdoAbortedError(ABORT_INVALID_VALUE)  # new COB-ID while it exists
+            elif index == pdo.communication and subindex == 2:
+                allowed = (value <= 240 or value >= 254) if pdo.receive else value <= 240
+                if not allowed:
+                    raise SdoAbortedError(ABORT_INVALID_VALUE)  # e.g. RTR or event-driven TPDO
+            elif index == pdo.mapping:
+                if pdo.valid:
+                    raise SdoAbortedError(ABORT_DEVICE_STATE)  # mapping of an existing PDO
+                if subindex == 0:
+                    self._check_mapping(pdo, value)
+                elif self.value(pdo.mapping, 0):
+                    raise SdoAbortedError(ABORT_DEVICE_STATE)  # entries only while 0:0 = 0
+                elif value:
+                    self._check_entry(pdo, value)
+
+    def _check_entry(self, pdo, entry):
+        index, subindex, bits = _split_entry(entry)
+        if not self.has(index, subindex):
+            raise SdoAbortedError(ABORT_NOT_IN_OD)
+        obj = self.variable(index, subindex)
+        usable = obj.writable if pdo.receive else obj.readable
+        if not obj.pdo_mappable or not usable or bits != len(obj):
+            raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+        return bits
+
+    def _check_mapping(self, pdo, count):
+        if count == 0:
+            return
+        if not self.has(pdo.mapping, count):
+            raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
+        bits = sum(self._check_entry(pdo, self.value(pdo.mapping, sub))
+                   for sub in range(1, count + 1))
+        if bits > 64:
+            raise SdoAbortedError(ABORT_PDO_TOO_LONG)
+
+    # --- NMT ------------------------------------------------------------------------------
+    @property
+    def nmt_state(self):
+        return STATE_CODE.get(self.nmt.state, ol.NMT_STATE_BOOTUP)
+
+    def boot(self):
+        """Power on: reset node (defaults of the EDS), boot-up message, PRE-OPERATIONAL."""
+        self.on_nmt_command(ol.NMT_RESET_NODE)
+
+    def on_nmt_command(self, command):
+        with self.lock:
+            if command in (ol.NMT_RESET_NODE, ol.NMT_RESET_COMMUNICATION):
+                self.nmt.enter(ol.NMT_STATE_BOOTUP)
+                for index in list(self.data_store):
+                    if command == ol.NMT_RESET_NODE or 0x1000 <= index < 0x2000:
+                        del self.data_store[index]
+                if command == ol.NMT_RESET_NODE:
+                    self.reset_application()
+                self._subscribe_rpdos()
+                self.network.send_message(ol.HEARTBEAT_BASE + self.id, [ol.NMT_STATE_BOOTUP])
+                self.nmt.enter(ol.NMT_STATE_PRE_OPERATIONAL)
+            elif command in _NMT_COMMAND_STATE:
+                if command == ol.NMT_START and self.nmt_state != ol.NMT_STATE_OPERATIONAL:
+                    for pdo in self.rpdos + self.tpdos:
+                        pdo.pending, pdo.sync_count, pdo.last_data = None, 0, None
+                self.nmt.enter(_NMT_COMMAND_STATE[command])
+
+    def reset_application(self):
+        """Power-on state of the device's application (profile behaviour)."""
+
+    # --- EMCY -----------------------------------------------------------------------------
+    def send_emcy(self, code, register):
+        """Send an EMCY (code 0 = error reset) with the error register, and keep 0x1001."""
+        self.store(ol.ERROR_REGISTER, 0, register)
+        self.emcy_frames.append((code, register))
+        try:
+            if code:
+                self.emcy.send(code, register)
+            else:
+                self.emcy.reset(register)
+        except can.CanError:
+            pass
+
+    # --- PDOs -----------------------------------------------------------------------------
+    def _subscribe_rpdos(self):
+        for cob_id, callback in self._rpdo_callbacks.items():
+            self.network.unsubscribe(cob_id, callback)
+        self._rpdo_callbacks = {}
+        for pdo in self.rpdos:
+            if pdo.valid:
+                callback = (lambda _id, data, _t, p=pdo: self._on_rpdo(p, data))
+                self._rpdo_callbacks[pdo.cob_id & 0x7FF] = callback
+                self.network.subscribe(pdo.cob_id & 0x7FF, callback)
+
+    def _on_rpdo(self, pdo, data):
+        with self.lock:
+            if self.nmt_state != ol.NMT_STATE_OPERATIONAL or not pdo.valid:
+                return
+            if 8 * len(data) < sum(bits for _, _, bits in pdo.entries()):
+                # a momentary communication error: EMCY with bits 0 and 4, 0x1001 unchanged
+                register = self.value(ol.ERROR_REGISTER, 0, 0) | 0x11
+                self.emcy_frames.append((EMCY_PDO_LENGTH, register))
+                try:
+                    self.emcy.send(EMCY_PDO_LENGTH, register)
+                except can.CanError:
+                    pass
+                return
+            if pdo.transmission_type <= 240:
+                pdo.pending = bytes(data)
+            else:
+                self._apply_rpdo(pdo, bytes(data))
+
+    def _apply_rpdo(self, pdo, data):
+        offset = 0
+        for index, subindex, bits in pdo.entries():
+            size = bits // 8
+            try:
+                self.set_data(index, subindex, data[offset:offset + size])
+            except SdoAbortedError as error:
+                LOG.debug('node %d: RPDO value for 0x%04X:%02X refused: %s', self.id, index,
+                          subindex, error)
+            offset += size
+
+    def sync_received(self):
+        """At a SYNC: apply the synchronous RPDOs received since the last one."""
+        if self.nmt_state != ol.NMT_STATE_OPERATIONAL:
+            return
+        for pdo in self.rpdos:
+            if pdo.pending is not None:
+                data, pdo.pending = pdo.pending, None
+                self._apply_rpdo(pdo, data)
+
+    def tpdos_due(self):
+        """Return the TPDOs this SYNC triggers (counts the SYNC); `tpdo_frames` packs them."""
+        if self.nmt_state != ol.NMT_STATE_OPERATIONAL:
+            return []
+        due = []
+        for pdo in self.tpdos:
+            if not pdo.valid:
+                continue
+            kind = pdo.transmission_type
+            pdo.sync_count += 1
+            if kind == 0 or (1 <= kind <= 240 and pdo.sync_count >= kind):
+                pdo.sync_count = 0
+                due.append(pdo)
+        return due
+
+    def tpdo_frames(self, due):
+        """(COB-ID, data) of the TPDOs in `due`, packed from the object dictionary now."""
+        frames = []
+        for pdo in due:
+            data = b''.join(self.get_data(index, subindex)
+                            for index, subindex, _ in pdo.entries())
+            if pdo.transmission_type == 0 and data == pdo.last_data:
+                continue  # acyclic synchronous: only when the data changed
+            pdo.last_data = data
+            frames.append((pdo.cob_id & 0x7FF, data))
+        return frames
