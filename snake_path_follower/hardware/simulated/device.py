@@ -222,7 +222,7 @@ class SimulatedDevice(canopen.LocalNode):
         return obj
 
     def value(self, index, subindex=0, missing=None):
-        """Return an object's value (its EDS default until written); `missing` if absent."""
+        """Return the current value of an object (the EDS default until written), or `missing`."""
         if not self.has(index, subindex):
             return missing
         return self.variable(index, subindex).decode_raw(self.get_data(index, subindex))
