@@ -17,6 +17,8 @@ hardware_bridge:
     step_period: 0.2  # command period assumed until command stamps tell it (s)
     auto_enable: false  # enable the drives at start-up without a service call
     sdo_timeout: 0.3  # SDO response timeout during configuration (s)
+    drive_eds: ''  # EDS file of the drives, checked at start ("": the simulated drive's)
+    encoder_eds: ''  # EDS file of the encoder modules, checked at start ("": simulated)
     link_lengths: [0.185, 0.185, 0.185, 0.185, 0.185, 0.185]  # joint-to-joint length of every link (m); sets n
     joint_limit: 0.523598776  # cone limit of every joint bending angle (rad)
     hole_radius: 0.012  # radius of the cable holes (m)

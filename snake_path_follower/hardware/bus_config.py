@@ -43,6 +43,8 @@ DEFAULTS = {
     'step_period': (0.2, 'command period assumed until command stamps tell it (s)'),
     'auto_enable': (False, 'enable the drives at start-up without a service call'),
     'sdo_timeout': (0.3, 'SDO response timeout during configuration (s)'),
+    'drive_eds': ('', 'EDS file of the drives, checked at start ("": the simulated drive\'s)'),
+    'encoder_eds': ('', 'EDS file of the encoder modules, checked at start ("": simulated)'),
     'link_lengths': ([0.185] * _N, 'joint-to-joint length of every link (m); sets n'),
     'joint_limit': (math.radians(30.0), 'cone limit of every joint bending angle (rad)'),
     'hole_radius': (0.012, 'radius of the cable holes (m)'),
@@ -279,6 +281,9 @@ class BusConfig:
         delay = v['closed_loop_delay']
         if not (isinstance(delay, (int, float)) and math.isfinite(delay) and 0.0 <= delay <= 1.0):
             raise ConfigError(f'closed_loop_delay must be in [0, 1] s, got {delay!r}')
+        for name in ('drive_eds', 'encoder_eds'):
+            if not isinstance(v[name], str):
+                raise ConfigError(f'{name} must be a file name (or empty), got {v[name]!r}')
         if not 0.0 <= v['mock_cable_elasticity'] < 0.5:
             raise ConfigError('mock_cable_elasticity must be in [0, 0.5)')
 

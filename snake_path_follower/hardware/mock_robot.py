@@ -27,17 +27,11 @@ import can
 import canopen
 import numpy as np
 
-from snake_path_follower.hardware import eds_files
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.eds_check import eds_paths
 from snake_path_follower.hardware.simulated.device import HeartbeatProducer
 from snake_path_follower.hardware.simulated.drive import Cia402Drive
 from snake_path_follower.hardware.simulated.encoder import EncoderModule
-
-
-def device_eds(config):
-    """EDS files the simulated (drive, encoder) devices are built from."""
-    return (getattr(config, 'drive_eds', '') or str(eds_files.DRIVE_EDS),
-            getattr(config, 'encoder_eds', '') or str(eds_files.ENCODER_EDS))
 
 
 class MockRobot:
@@ -67,7 +61,7 @@ class MockRobot:
         self._max_step = np.abs(self._sign_cpm) * np.asarray(speed) * config.mock_speed_factor \
             * self.dt
         self._alpha = 1.0 - math.exp(-self.dt / config.mock_lag)
-        drive_eds, encoder_eds = device_eds(config)
+        drive_eds, encoder_eds = eds_paths(config)
         self.drives = [Cia402Drive(d.node_id, canopen.import_od(drive_eds, d.node_id),
                                    self._lock) for d in config.drives]
         self.encoders = [EncoderModule(e.node_id, canopen.import_od(encoder_eds, e.node_id),

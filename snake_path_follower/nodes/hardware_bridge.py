@@ -29,6 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError, DEFAULTS
 from snake_path_follower.hardware.drive_master import DriveMaster
+from snake_path_follower.hardware.eds_check import check_config
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
@@ -91,6 +92,7 @@ class HardwareBridge(Node):
         self._diagnostics_lock = threading.Lock()
         self._last_levels = None
 
+        check_config(self.config)  # the drives' EDS offer what the master needs, or no start
         self.generator = SetpointGenerator(self.config)
         self.mock = None
         if self.config.mock:
