@@ -7,6 +7,7 @@ simulated drive built from such an EDS, and in the installed hardware_bridge exe
 """
 
 import itertools
+from pathlib import Path
 import re
 
 from can.interfaces.virtual import VirtualBus
@@ -24,6 +25,8 @@ from snake_path_follower.hardware.setpoints import SetpointGenerator
 from snake_path_follower.node_processes import installed_config
 
 _channels = itertools.count()
+ROOT = Path(__file__).resolve().parents[1]
+SOURCE_EDS = ROOT / 'snake_path_follower' / 'hardware' / 'eds'
 
 
 def _variables(od):
@@ -50,7 +53,7 @@ def test_the_shipped_eds_equals_the_object_layout(path, dictionary, node_id):
 
 def test_the_shipped_eds_files_are_what_the_generator_writes(tmp_path):
     for written in eds_files.write(tmp_path):
-        shipped = eds_files.SHIPPED_FOLDER / written.name
+        shipped = SOURCE_EDS / written.name
         assert shipped.read_bytes() == written.read_bytes(), (
             f'{shipped.name} differs from the object layout: run '
             'python -m snake_path_follower.hardware.eds_files')
@@ -60,7 +63,7 @@ def test_the_shipped_eds_is_installed_with_the_package():
     share = installed_config('mock.yaml').rsplit('/config/', 1)[0]
     for path in (eds_files.DRIVE_EDS, eds_files.ENCODER_EDS):
         installed = f'{share}/eds/{path.name}'
-        assert open(installed, 'rb').read() == path.read_bytes()
+        assert open(installed, 'rb').read() == (SOURCE_EDS / path.name).read_bytes()
 
 
 def test_the_shipped_eds_offers_everything_the_bridge_needs():
@@ -150,3 +153,10 @@ def test_the_installed_bridge_refuses_to_start_and_names_the_object(drive_withou
         assert '0x607D:01 missing (needed for: cable_travel / feed_travel minimum)' in output
         assert '0x607D:02 missing' in output
         assert 'drives, ' not in output  # the start-up line: the CAN side never started
+
+
+def test_the_doc_holds_the_required_objects_of_the_shipped_eds():
+    doc = (ROOT / 'doc' / 'hardware_bridge.md').read_text()
+    assert eds_check.tables() in doc, (
+        'doc/hardware_bridge.md: paste the output of '
+        'python -m snake_path_follower.hardware.eds_check --table')
