@@ -99,7 +99,7 @@ class _DeviceSdoServer(SdoServer):
 
 
 class _Pdo:
-    """One PDO as the object dictionary configures it now."""
+    """One PDO as the object dictionary configures it (re-read when its objects change)."""
 
     def __init__(self, device, number, receive):
         self.device = device
@@ -110,22 +110,18 @@ class _Pdo:
         self.pending = None  # synchronous RPDO data received since the last SYNC
         self.sync_count = 0
         self.last_data = None
+        self.refresh()
 
-    @property
-    def cob_id(self):
-        return self.device.value(self.communication, 1)
-
-    @property
-    def valid(self):
-        return not self.cob_id & ol.PDO_COB_ID_INVALID
-
-    @property
-    def transmission_type(self):
-        return self.device.value(self.communication, 2)
-
-    def entries(self):
-        count = self.device.value(self.mapping, 0)
-        return [_split_entry(self.device.value(self.mapping, sub)) for sub in range(1, count + 1)]
+    def refresh(self):
+        """Re-read COB-ID, transmission type and mapping from the object dictionary."""
+        device = self.device
+        self.cob_id = device.value(self.communication, 1, ol.PDO_COB_ID_INVALID)
+        self.valid = not self.cob_id & ol.PDO_COB_ID_INVALID
+        self.transmission_type = device.value(self.communication, 2, 0)
+        count = device.value(self.mapping, 0, 0)
+        self.entries = [_split_entry(device.value(self.mapping, sub, 0))
+                        for sub in range(1, count + 1)]
+        self.bits = sum(bits for _, _, bits in self.entries)
 
 
 def _split_entry(entry):
@@ -195,6 +191,7 @@ class SimulatedDevice(canopen.LocalNode):
         """Create the device from an object dictionary (e.g. canopen.import_od of an EDS)."""
         super().__init__(node_id, object_dictionary)
         self.lock = lock
+        self._variables = {}
         self.nmt = _DeviceNmt(self)
         self.sdo = _DeviceSdoServer(ol.SDO_RX_BASE + node_id, ol.SDO_TX_BASE + node_id, self)
         self.rpdos = [_Pdo(self, n, True) for n in range(1, _PDO_PAIRS + 1)
@@ -202,36 +199,61 @@ class SimulatedDevice(canopen.LocalNode):
         self.tpdos = [_Pdo(self, n, False) for n in range(1, _PDO_PAIRS + 1)
                       if ol.TPDO1_COMMUNICATION + n - 1 in self.object_dictionary]
         self._rpdo_callbacks = {}  # cob_id -> callback subscribed on the network
+        self._pdo_objects = {pdo.communication: pdo for pdo in self.rpdos + self.tpdos}
+        self._pdo_objects.update({pdo.mapping: pdo for pdo in self.rpdos + self.tpdos})
         self.emcy_frames = []  # (code, register) sent, newest last
 
     # --- object dictionary access of the device itself ------------------------------------
+    def _lookup(self, index, subindex):
+        """Return the OD variable at (index, subindex) or None (cached: read every SYNC)."""
+        key = (index, subindex)
+        try:
+            return self._variables[key]
+        except KeyError:
+            pass
+        variable = None
+        if index in self.object_dictionary:
+            obj = self.object_dictionary[index]
+            if isinstance(obj, ODVariable):
+                variable = obj if subindex == 0 else None
+            elif subindex in obj:
+                variable = obj[subindex]
+        self._variables[key] = variable
+        return variable
+
     def has(self, index, subindex=0):
-        if index not in self.object_dictionary:
-            return False
-        obj = self.object_dictionary[index]
-        return isinstance(obj, ODVariable) or subindex in obj
+        return self._lookup(index, subindex) is not None
 
     def variable(self, index, subindex=0):
-        if index not in self.object_dictionary:
-            raise SdoAbortedError(ABORT_NOT_IN_OD)
-        obj = self.object_dictionary[index]
-        if not isinstance(obj, ODVariable):
-            if subindex not in obj:
-                raise SdoAbortedError(ABORT_NO_SUBINDEX)
-            obj = obj[subindex]
-        return obj
+        variable = self._lookup(index, subindex)
+        if variable is None:
+            raise SdoAbortedError(ABORT_NO_SUBINDEX if index in self.object_dictionary
+                                  else ABORT_NOT_IN_OD)
+        return variable
+
+    def raw(self, index, subindex, variable):
+        """Return the object's bytes as LocalNode.get_data would (stored, value, default)."""
+        data = self.data_store.get(index, {}).get(subindex)
+        if data is None:
+            data = variable.encode_raw(variable.value if variable.value is not None
+                                       else variable.default)
+        return data
 
     def value(self, index, subindex=0, missing=None):
         """Return the current value of an object (the EDS default until written), or `missing`."""
-        if not self.has(index, subindex):
+        variable = self._lookup(index, subindex)
+        if variable is None:
             return missing
-        return self.variable(index, subindex).decode_raw(self.get_data(index, subindex))
+        data = self.data_store.get(index, {}).get(subindex)
+        if data is None:
+            return variable.value if variable.value is not None else variable.default
+        return variable.decode_raw(data)
 
     def store(self, index, subindex, value):
         """Set an object from inside the device (no SDO rules); absent objects are skipped."""
-        if self.has(index, subindex):
-            self.data_store.setdefault(index, {})[subindex] = \
-                self.variable(index, subindex).encode_raw(value)
+        variable = self._lookup(index, subindex)
+        if variable is not None:
+            self.data_store.setdefault(index, {})[subindex] = variable.encode_raw(value)
 
     # --- SDO writes (also the path of RPDO data) ------------------------------------------
     def set_data(self, index, subindex, data, check_writable=False):
@@ -248,11 +270,15 @@ class SimulatedDevice(canopen.LocalNode):
                     raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
                 if obj.max is not None and value > obj.max:
                     raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
-            self._check_pdo_write(index, subindex, value)
+            pdo = self._pdo_objects.get(index)
+            if pdo is not None:
+                self._check_pdo_write(pdo, index, subindex, value)
             self.check_write(index, subindex, value)
             self.data_store.setdefault(index, {})[subindex] = bytes(data)
-            if any(index == pdo.communication and subindex == 1 for pdo in self.rpdos):
-                self._subscribe_rpdos()
+            if pdo is not None:
+                pdo.refresh()
+                if pdo.receive and index == pdo.communication and subindex == 1:
+                    self._subscribe_rpdos()
             self.written(index, subindex, value)
 
     def check_write(self, index, subindex, value):
@@ -261,25 +287,23 @@ class SimulatedDevice(canopen.LocalNode):
     def written(self, index, subindex, value):
         """React to a written object (profile behaviour)."""
 
-    def _check_pdo_write(self, index, subindex, value):
-        for pdo in self.rpdos + self.tpdos:
-            if index == pdo.communication and subindex == 1:
-                if pdo.valid and not value & ol.PDO_COB_ID_INVALID and \
-                        (value ^ pdo.cob_id) & 0x7FF:
-                    raise SdoAbortedError(ABORT_INVALID_VALUE)  # new COB-ID while it exists
-            elif index == pdo.communication and subindex == 2:
-                allowed = (value <= 240 or value >= 254) if pdo.receive else value <= 240
-                if not allowed:
-                    raise SdoAbortedError(ABORT_INVALID_VALUE)  # e.g. RTR or event-driven TPDO
-            elif index == pdo.mapping:
-                if pdo.valid:
-                    raise SdoAbortedError(ABORT_DEVICE_STATE)  # mapping of an existing PDO
-                if subindex == 0:
-                    self._check_mapping(pdo, value)
-                elif self.value(pdo.mapping, 0):
-                    raise SdoAbortedError(ABORT_DEVICE_STATE)  # entries only while 0:0 = 0
-                elif value:
-                    self._check_entry(pdo, value)
+    def _check_pdo_write(self, pdo, index, subindex, value):
+        if index == pdo.communication and subindex == 1:
+            if pdo.valid and not value & ol.PDO_COB_ID_INVALID and (value ^ pdo.cob_id) & 0x7FF:
+                raise SdoAbortedError(ABORT_INVALID_VALUE)  # a new COB-ID while the PDO exists
+        elif index == pdo.communication and subindex == 2:
+            allowed = (value <= 240 or value >= 254) if pdo.receive else value <= 240
+            if not allowed:
+                raise SdoAbortedError(ABORT_INVALID_VALUE)  # e.g. RTR or event-driven TPDO
+        elif index == pdo.mapping:
+            if pdo.valid:
+                raise SdoAbortedError(ABORT_DEVICE_STATE)  # the mapping of an existing PDO
+            if subindex == 0:
+                self._check_mapping(pdo, value)
+            elif self.value(pdo.mapping, 0):
+                raise SdoAbortedError(ABORT_DEVICE_STATE)  # entries only while 0:0 = 0
+            elif value:
+                self._check_entry(pdo, value)
 
     def _check_entry(self, pdo, entry):
         index, subindex, bits = _split_entry(entry)
@@ -319,6 +343,8 @@ class SimulatedDevice(canopen.LocalNode):
                         del self.data_store[index]
                 if command == ol.NMT_RESET_NODE:
                     self.reset_application()
+                for pdo in self.rpdos + self.tpdos:
+                    pdo.refresh()
                 self._subscribe_rpdos()
                 self.network.send_message(ol.HEARTBEAT_BASE + self.id, [ol.NMT_STATE_BOOTUP])
                 self.nmt.enter(ol.NMT_STATE_PRE_OPERATIONAL)
@@ -359,7 +385,7 @@ class SimulatedDevice(canopen.LocalNode):
         with self.lock:
             if self.nmt_state != ol.NMT_STATE_OPERATIONAL or not pdo.valid:
                 return
-            if 8 * len(data) < sum(bits for _, _, bits in pdo.entries()):
+            if 8 * len(data) < pdo.bits:
                 # a momentary communication error: EMCY with bits 0 and 4, 0x1001 unchanged
                 register = self.value(ol.ERROR_REGISTER, 0, 0) | 0x11
                 self.emcy_frames.append((EMCY_PDO_LENGTH, register))
@@ -375,7 +401,7 @@ class SimulatedDevice(canopen.LocalNode):
 
     def _apply_rpdo(self, pdo, data):
         offset = 0
-        for index, subindex, bits in pdo.entries():
+        for index, subindex, bits in pdo.entries:
             size = bits // 8
             try:
                 self.set_data(index, subindex, data[offset:offset + size])
@@ -412,8 +438,8 @@ class SimulatedDevice(canopen.LocalNode):
         """(COB-ID, data) of the TPDOs in `due`, packed from the object dictionary now."""
         frames = []
         for pdo in due:
-            data = b''.join(self.get_data(index, subindex)
-                            for index, subindex, _ in pdo.entries())
+            data = b''.join(self.raw(index, subindex, self._lookup(index, subindex))
+                            for index, subindex, _ in pdo.entries)
             if pdo.transmission_type == 0 and data == pdo.last_data:
                 continue  # acyclic synchronous: only when the data changed
             pdo.last_data = data
