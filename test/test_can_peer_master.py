@@ -15,16 +15,15 @@ Sequences are judged, not timing: every wait has a generous deadline.
 import itertools
 import struct
 
+from can_rig import SteppedRig
 import canopen
 from canopen.profiles.p402 import BaseNode402
 import pytest
-
 from ros_support import wait_for
 from snake_path_follower.hardware import eds_files
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.mock_robot import MockRobot
-from test_can_protocol import Rig
 
 _channels = itertools.count()
 TIMEOUT = 10.0  # s: generous, for a machine doing twice the work it has cores for
@@ -298,36 +297,39 @@ def _judge(events):
     return seen
 
 
+def _last_state(rig, drive):
+    return state_of(struct.unpack('<Hl', rig.recorder.of(drive.tpdo_cob_id)[-1][1])[0])
+
+
 def test_our_master_speaks_cia_402_as_the_standard_writes_it():
-    rig = Rig()
+    rig = SteppedRig()  # the test steps the SYNC: the same sequence on any machine
+    feed = rig.config.drives[-1]
     try:
-        frames = rig.recorder.every
-        wait_for(lambda: all(n.configured for n in rig.master.snapshot().nodes), TIMEOUT,
-                 what='every node configured by SDO')
-        assert not [d for _, c, d in frames() if ol.SDO_TX_BASE < c < ol.SDO_TX_BASE + 0x80
-                    and d[0] == 0x80], 'a device refused a configuration write'
-        rig.master.enable(True)
-        wait_for(rig.enabled, TIMEOUT, what='enabled')
+        assert all(n.configured for n in rig.master.snapshot().nodes)
+        assert not [d for _, c, d in rig.recorder.every()
+                    if ol.SDO_TX_BASE < c < ol.SDO_TX_BASE + 0x80 and d[0] == 0x80], \
+            'a device refused a configuration write (SDO abort)'
+        rig.sync(3)
+        rig.enable(max_syncs=50)
+        rig.generator.command_feed(0.002, 0.0)  # a move, so that holds and targets differ
+        rig.sync(20)
         rig.master.quick_stop()
-        feed = rig.config.drives[-1]
-        wait_for(lambda: rig.mock.drive_state(feed.node_id) == SOD, TIMEOUT, what='quick stop')
-        rig.master.enable(True)
-        wait_for(rig.enabled, TIMEOUT, what='enabled again')
+        rig.sync_until(lambda: _last_state(rig, feed) == SOD, 50, 'quick stop done')
+        rig.enable(max_syncs=50)
         rig.mock.inject_fault(feed.node_id, 0x2310)
-        wait_for(lambda: not rig.enabled(), TIMEOUT, what='hold on fault')
-        rig.master.enable(True)
-        wait_for(rig.enabled, TIMEOUT, what='enabled after the fault reset')
+        rig.sync_until(lambda: _last_state(rig, feed) == FAULT, 50, 'FAULT reported')
+        rig.sync(5)
+        rig.enable(max_syncs=50)  # with the fault reset
         rig.master.enable(False)
-        wait_for(lambda: all(
-            state_of(struct.unpack('<Hl', rig.recorder.of(d.tpdo_cob_id)[-1][1])[0]) == RTSO
-            for d in rig.config.drives), TIMEOUT, what='disabled')
+        rig.sync_until(lambda: all(_last_state(rig, d) == RTSO for d in rig.config.drives), 50,
+                       'all drives disabled')
     finally:
         rig.close()
     for drive in rig.config.drives:
         seen = _judge(_bus_order(rig, drive))
         assert seen[:4] == [SOD, RTSO, SO, OE], (drive.name, seen)
         assert seen[-1] == RTSO
-    feed_seen = _judge(_bus_order(rig, rig.config.drives[-1]))
+    feed_seen = _judge(_bus_order(rig, feed))
     assert [s for s in feed_seen if s in (QSA, FAULT)] == [QSA, FAULT]
 
 
@@ -344,3 +346,31 @@ def test_the_judge_fails_a_master_or_a_drive_that_leaves_the_standard():
     moving = good[:5] + [('cw', 0x0F, 50)]  # enable with a target that is not the position
     with pytest.raises(AssertionError, match='must not move'):
         _judge(moving)
+
+
+def test_an_encoder_module_serves_a_plain_canopen_master():
+    """SDO and TPDO carry the same angles; the TPDO goes out every Nth SYNC (type N)."""
+    bus = PeerBus(node_id=1)
+    try:
+        node = canopen.RemoteNode(33, canopen.import_od(str(eds_files.ENCODER_EDS), 33))
+        node.sdo.RESPONSE_TIMEOUT = 2.0
+        bus.network.add_node(node)
+        assert node.sdo[ol.DEVICE_TYPE].raw & 0xFFFF == 406  # the encoder profile's number
+        node.sdo[ol.TPDO1_COMMUNICATION][2].raw = 3  # every 3rd SYNC
+        node.tpdo.read()
+        node.nmt.state = 'OPERATIONAL'
+        tpdo = node.tpdo[1]
+        bus.network.sync.start(bus.config.control_period)
+        assert tpdo.wait_for_reception(TIMEOUT) is not None
+        first = bus.mock.syncs
+        received = [tpdo.wait_for_reception(TIMEOUT) for _ in range(10)]
+        assert None not in received
+        assert 3 * 9 <= bus.mock.syncs - first <= 3 * 11  # ten TPDOs: thirty SYNCs
+        bus.network.sync.stop()
+        assert node.sdo[ol.JOINT_ANGLE][1].raw == tpdo['Joint angle.Pitch'].raw
+        assert node.sdo[ol.JOINT_ANGLE][2].raw == tpdo['Joint angle.Yaw'].raw
+        with pytest.raises(canopen.SdoAbortedError) as refused:
+            node.sdo[ol.JOINT_ANGLE][1].raw = 5
+        assert refused.value.code == 0x06010002  # read only
+    finally:
+        bus.close()

@@ -20,6 +20,7 @@ beyond that lives here, in one class, with the reason for every departure from L
   counted from NMT start, type 0 at a SYNC when its data changed. An RPDO shorter than its
   mapping is not processed and answered by EMCY 0x8210. canopen's PDO classes are for the
   master's side (they neither consume SYNC nor follow a remote mapping), so they are unused.
+- EMCY on the COB-ID in 0x1014; the SYNC consumed is 0x080 (0x1005 is stored, not followed).
 - Heartbeat: one thread for every simulated node (`HeartbeatProducer`), not one periodic
   task per node as canopen's NmtSlave starts, at the time written to 0x1017.
 All bus callbacks run in the network's Notifier thread; state shared with other threads
@@ -201,7 +202,6 @@ class SimulatedDevice(canopen.LocalNode):
         self._rpdo_callbacks = {}  # cob_id -> callback subscribed on the network
         self._pdo_objects = {pdo.communication: pdo for pdo in self.rpdos + self.tpdos}
         self._pdo_objects.update({pdo.mapping: pdo for pdo in self.rpdos + self.tpdos})
-        self.emcy_frames = []  # (code, register) sent, newest last
 
     # --- object dictionary access of the device itself ------------------------------------
     def _lookup(self, index, subindex):
@@ -279,6 +279,8 @@ class SimulatedDevice(canopen.LocalNode):
                 pdo.refresh()
                 if pdo.receive and index == pdo.communication and subindex == 1:
                     self._subscribe_rpdos()
+            if index == ol.COB_ID_EMCY:
+                self.emcy.cob_id = value & 0x7FF
             self.written(index, subindex, value)
 
     def check_write(self, index, subindex, value):
@@ -345,6 +347,7 @@ class SimulatedDevice(canopen.LocalNode):
                     self.reset_application()
                 for pdo in self.rpdos + self.tpdos:
                     pdo.refresh()
+                self.emcy.cob_id = self.value(ol.COB_ID_EMCY, 0, ol.EMCY_BASE + self.id) & 0x7FF
                 self._subscribe_rpdos()
                 self.network.send_message(ol.HEARTBEAT_BASE + self.id, [ol.NMT_STATE_BOOTUP])
                 self.nmt.enter(ol.NMT_STATE_PRE_OPERATIONAL)
@@ -361,7 +364,6 @@ class SimulatedDevice(canopen.LocalNode):
     def send_emcy(self, code, register):
         """Send an EMCY (code 0 = error reset) with the error register, and keep 0x1001."""
         self.store(ol.ERROR_REGISTER, 0, register)
-        self.emcy_frames.append((code, register))
         try:
             if code:
                 self.emcy.send(code, register)
@@ -388,7 +390,6 @@ class SimulatedDevice(canopen.LocalNode):
             if 8 * len(data) < pdo.bits:
                 # a momentary communication error: EMCY with bits 0 and 4, 0x1001 unchanged
                 register = self.value(ol.ERROR_REGISTER, 0, 0) | 0x11
-                self.emcy_frames.append((EMCY_PDO_LENGTH, register))
                 try:
                     self.emcy.send(EMCY_PDO_LENGTH, register)
                 except can.CanError:
