@@ -367,8 +367,8 @@ def test_an_encoder_module_serves_a_plain_canopen_master():
         assert None not in received
         assert 3 * 9 <= bus.mock.syncs - first <= 3 * 11  # ten TPDOs: thirty SYNCs
         bus.network.sync.stop()
-        assert node.sdo[ol.JOINT_ANGLE][1].raw == tpdo['Joint angle.Pitch'].raw
-        assert node.sdo[ol.JOINT_ANGLE][2].raw == tpdo['Joint angle.Yaw'].raw
+        assert node.sdo[ol.JOINT_ANGLE][1].raw == tpdo[0].raw
+        assert node.sdo[ol.JOINT_ANGLE][2].raw == tpdo[1].raw
         with pytest.raises(canopen.SdoAbortedError) as refused:
             node.sdo[ol.JOINT_ANGLE][1].raw = 5
         assert refused.value.code == 0x06010002  # read only

@@ -66,8 +66,8 @@ def test_start_up_configures_every_node_by_sdo_then_starts_them(rig):
     for encoder in rig.config.encoders:
         as_dict = {(i, s): v for i, s, v in _sdo_writes(frames, encoder.node_id)}
         assert as_dict[(ol.TPDO1_COMMUNICATION, 2)] == 5  # every 5th SYNC
-        assert as_dict[(ol.TPDO1_MAPPING, 1)] == 0x21000120
-        assert as_dict[(ol.TPDO1_MAPPING, 2)] == 0x21000220
+        assert as_dict[(ol.TPDO1_MAPPING, 1)] == 0x60200120  # CiA 406 multi-sensor position
+        assert as_dict[(ol.TPDO1_MAPPING, 2)] == 0x60200220
     # every node reports OPERATIONAL by heartbeat after the start command
     for node_id in rig.config.cable_node_ids + [rig.config.feed_node_id] \
             + rig.config.encoder_node_ids:

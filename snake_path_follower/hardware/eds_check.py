@@ -52,7 +52,8 @@ def _variable(od, index, subindex):
     obj = od[index]
     if isinstance(obj, ODVariable):
         return obj if subindex == 0 else None
-    return obj[subindex] if subindex in obj else None
+    # only sub-indices the EDS describes (canopen makes up any other ARRAY entry from entry 1)
+    return obj.subindices.get(subindex)
 
 
 def problems(od, requirements):

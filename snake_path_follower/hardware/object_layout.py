@@ -27,8 +27,9 @@ Drive (CiA 402) objects and PDOs
     Scaling counts <-> cable length change or feed position: cable_model.ServoScaling and
     FeedScaling, parameters from the YAML.
 
-Encoder module objects and PDO (manufacturer-specific area, modelled on CiA 406)
-    0x2100:01 pitch angle (I32 counts), 0x2100:02 yaw angle (I32 counts), 0x1017 heartbeat.
+Encoder module objects and PDO (CiA 406 encoder profile, multi-sensor device)
+    0x6020:01 pitch angle (I32 counts), 0x6020:02 yaw angle (I32 counts): CiA 406's position
+    value of a multi-sensor device, one channel per angle; 0x1017 heartbeat.
     TPDO1 (transmission type N: sent after every Nth SYNC, N = encoder_sync_divider), 8 bytes:
         bytes 0-3 pitch (I32), bytes 4-7 yaw (I32).
     Scaling: angle (rad) = direction * (counts - zero_offset) / counts_per_rad; the default
@@ -103,8 +104,8 @@ PRODUCT_DRIVE = 0x00000402
 PRODUCT_ENCODER = 0x00000406
 REVISION = 0x00010000
 
-# Encoder module (manufacturer-specific)
-JOINT_ANGLE = 0x2100  # :01 pitch (I32 counts), :02 yaw (I32 counts)
+# Encoder module (CiA 406: position values for multi-sensor devices, ARRAY of I32)
+JOINT_ANGLE = 0x6020  # :01 pitch (I32 counts), :02 yaw (I32 counts)
 
 # Controlword commands (CiA 402 table "device control commands").
 CW_DISABLE_VOLTAGE = 0x0000
@@ -392,11 +393,13 @@ def encoder_dictionary(node_id, sync_divider=1):
     od.node_id = node_id
     _communication_objects(od, node_id, DEVICE_TYPE_ENCODER, PRODUCT_ENCODER)
     i32, u8 = datatypes.INTEGER32, datatypes.UNSIGNED8
-    od.add_object(_record('Joint angle', JOINT_ANGLE, [
-        _variable('Highest sub-index supported', JOINT_ANGLE, 0, u8, 'const', 2),
-        _variable('Pitch', JOINT_ANGLE, 1, i32, 'ro', 0, True),
-        _variable('Yaw', JOINT_ANGLE, 2, i32, 'ro', 0, True),
-    ]))
+    angles = canopen.objectdictionary.ODArray('Position values for multi-sensor devices',
+                                              JOINT_ANGLE)
+    for variable in (_variable('Number of available channels', JOINT_ANGLE, 0, u8, 'ro', 2),
+                     _variable('Position value 1 (pitch)', JOINT_ANGLE, 1, i32, 'ro', 0, True),
+                     _variable('Position value 2 (yaw)', JOINT_ANGLE, 2, i32, 'ro', 0, True)):
+        angles.add_member(variable)
+    od.add_object(angles)
     _pdo_records(od, TPDO1_COMMUNICATION, TPDO1_MAPPING, TPDO1_BASE + node_id, sync_divider,
                  ENCODER_TPDO_MAPPING)
     return od

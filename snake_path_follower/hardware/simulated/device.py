@@ -216,8 +216,8 @@ class SimulatedDevice(canopen.LocalNode):
             obj = self.object_dictionary[index]
             if isinstance(obj, ODVariable):
                 variable = obj if subindex == 0 else None
-            elif subindex in obj:
-                variable = obj[subindex]
+            else:  # only what the EDS describes (canopen makes up other ARRAY entries)
+                variable = obj.subindices.get(subindex)
         self._variables[key] = variable
         return variable
 

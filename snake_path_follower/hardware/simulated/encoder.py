@@ -1,11 +1,10 @@
 """
 A simulated joint encoder module: a CiA 301 device with the pitch and yaw of one joint.
 
-The angles are counts in the manufacturer-specific object 0x2100:01 (pitch) and :02 (yaw),
-sampled at the SYNC and sent in TPDO1 by its transmission type (N: every Nth SYNC). The CiA
-406 encoder profile is followed where it fits one measured quantity per object (device type
-0x196, counts as signed 32-bit values); its position object 0x6004 holds one channel per
-device, while this module has two, so the angles stay in the manufacturer area.
+The angles are counts in CiA 406's position values of a multi-sensor device, 0x6020:01 (pitch)
+and :02 (yaw), sampled at the SYNC and sent in TPDO1 by its transmission type (N: every Nth
+SYNC); device type 0x196 (CiA 406). Of the rest of CiA 406 (operating parameters 0x6000,
+preset, diagnostics 0x65xx) nothing is offered: the bridge uses none of it.
 """
 
 from snake_path_follower.hardware import object_layout as ol
