@@ -93,8 +93,9 @@ def check_file(path, requirements, what):
 
 def eds_paths(config):
     """EDS files of (drives, encoder modules) the configuration names, or the shipped ones."""
-    return (config.values.get('drive_eds') or str(eds_files.DRIVE_EDS),
-            config.values.get('encoder_eds') or str(eds_files.ENCODER_EDS))
+    values = getattr(config, 'values', None) or {}
+    return (values.get('drive_eds') or str(eds_files.DRIVE_EDS),
+            values.get('encoder_eds') or str(eds_files.ENCODER_EDS))
 
 
 def check_config(config):

@@ -349,7 +349,11 @@ class SimulatedDevice(canopen.LocalNode):
                     pdo.refresh()
                 self.emcy.cob_id = self.value(ol.COB_ID_EMCY, 0, ol.EMCY_BASE + self.id) & 0x7FF
                 self._subscribe_rpdos()
-                self.network.send_message(ol.HEARTBEAT_BASE + self.id, [ol.NMT_STATE_BOOTUP])
+                try:
+                    self.network.send_message(ol.HEARTBEAT_BASE + self.id,
+                                              [ol.NMT_STATE_BOOTUP])
+                except can.CanError:
+                    pass  # a real device drops a frame it cannot send
                 self.nmt.enter(ol.NMT_STATE_PRE_OPERATIONAL)
             elif command in _NMT_COMMAND_STATE:
                 if command == ol.NMT_START and self.nmt_state != ol.NMT_STATE_OPERATIONAL:
