@@ -9,21 +9,26 @@ The simulated devices against a master that is not ours, and our master against 
    the drives report are judged against the CiA 402 state transitions written out below from
    the standard, not against what the simulation accepts; its SDO configuration against the
    CiA 301 PDO rules.
+3. The simulated drive alone, under random sequences of controlwords, faults, SYNCs and quick
+   stop options (hypothesis): every state change is one the same table allows.
 Sequences are judged, not timing: every wait has a generous deadline.
 """
 
 import itertools
 import struct
+import threading
 
 from can_rig import SteppedRig
 import canopen
 from canopen.profiles.p402 import BaseNode402
+from hypothesis import given, settings, strategies as st
 import pytest
 from ros_support import wait_for
 from snake_path_follower.hardware import eds_files
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.mock_robot import MockRobot
+from snake_path_follower.hardware.simulated.drive import Cia402Drive
 
 _channels = itertools.count()
 TIMEOUT = 10.0  # s: generous, for a machine doing twice the work it has cores for
@@ -374,3 +379,55 @@ def test_an_encoder_module_serves_a_plain_canopen_master():
         assert refused.value.code == 0x06010002  # read only
     finally:
         bus.close()
+
+
+# --- 3. the simulated drive against the standard, over random commands ------------------------
+_drive_channels = itertools.count()
+STEPS = st.lists(st.one_of(
+    st.tuples(st.just('controlword'), st.sampled_from(
+        [0x00, 0x02, 0x06, 0x07, 0x0F, 0x80, 0x86, 0x8F, 0x04, 0x0B, 0x0E])),
+    st.tuples(st.just('sync'), st.just(0)),
+    st.tuples(st.just('fault'), st.just(0x2310)),
+    st.tuples(st.just('quick stop option'), st.sampled_from([0, 2, 6])),
+), min_size=1, max_size=40)
+
+
+@settings(max_examples=60, deadline=None)
+@given(steps=STEPS)
+def test_the_simulated_drive_changes_state_only_as_cia_402_allows(steps):
+    network = canopen.Network()
+    network.NOTIFIER_CYCLE = 0.02  # bounds the time disconnect() waits for its thread
+    network.connect(interface='virtual', channel=f'test_drive_{next(_drive_channels)}')
+    drive = Cia402Drive(5, canopen.import_od(str(eds_files.DRIVE_EDS), 5), threading.RLock())
+    network.add_node(drive)
+    try:
+        drive.boot()
+        assert drive.state == SOD  # power-up
+        previous = 0
+        for kind, value in steps:
+            before = drive.state
+            if kind == 'controlword':
+                drive.set_data(ol.CONTROLWORD, 0, struct.pack('<H', value), check_writable=True)
+                names = commands_of(value, previous)
+                previous = value
+                allowed = {TRANSITIONS[(before, n)] for n in names if (before, n) in TRANSITIONS}
+            elif kind == 'sync':
+                drive.sync_tick()
+                allowed = {SOD} if before == QSA else set()  # 12: the ramp has ended
+            elif kind == 'fault':
+                drive.fault(value)
+                allowed = {FAULT}
+            else:
+                drive.set_data(ol.QUICK_STOP_OPTION_CODE, 0, struct.pack('<h', value))
+                allowed = set()
+            option = drive.value(ol.QUICK_STOP_OPTION_CODE)
+            if before == QSA and option not in range(5, 9):
+                allowed.discard(OE)  # 16 only with options 5-8
+            if before == OE and 'quick stop' in commands_of(value, 0) and option == 0:
+                allowed.add(SOD)  # option 0: disable the drive function at once
+            after = drive.state
+            assert after == before or after in allowed, (before, kind, hex(value), after)
+            assert state_of(drive.value(ol.STATUSWORD)) == after  # the OD says the same
+            assert bool(drive.value(ol.ERROR_CODE)) == (after == FAULT)
+    finally:
+        network.disconnect()
