@@ -363,15 +363,17 @@ def test_an_encoder_module_serves_a_plain_canopen_master():
         assert node.sdo[ol.DEVICE_TYPE].raw & 0xFFFF == 406  # the encoder profile's number
         node.sdo[ol.TPDO1_COMMUNICATION][2].raw = 3  # every 3rd SYNC
         node.tpdo.read()
-        node.nmt.state = 'OPERATIONAL'
         tpdo = node.tpdo[1]
-        bus.network.sync.start(bus.config.control_period)
-        assert tpdo.wait_for_reception(TIMEOUT) is not None
-        first = bus.mock.syncs
-        received = [tpdo.wait_for_reception(TIMEOUT) for _ in range(10)]
-        assert None not in received
-        assert 3 * 9 <= bus.mock.syncs - first <= 3 * 11  # ten TPDOs: thirty SYNCs
-        bus.network.sync.stop()
+        received = []
+        tpdo.add_callback(lambda message: received.append(bytes(message.data)))
+        node.nmt.state = 'OPERATIONAL'
+        encoder = bus.mock.encoders[0]
+        wait_for(lambda: encoder.nmt_state == ol.NMT_STATE_OPERATIONAL, TIMEOUT, what='started')
+        for count in range(1, 33):  # SYNC by SYNC: 32 SYNCs after the start, TPDO at 3, 6, ...
+            bus.network.send_message(ol.SYNC_COB_ID, b'')
+            wait_for(lambda c=count: bus.mock.syncs >= c, TIMEOUT, what=f'SYNC {count}')
+        wait_for(lambda: len(received) >= 10, TIMEOUT, what='ten TPDOs')
+        assert len(received) == 10 and {len(data) for data in received} == {8}
         assert node.sdo[ol.JOINT_ANGLE][1].raw == tpdo[0].raw
         assert node.sdo[ol.JOINT_ANGLE][2].raw == tpdo[1].raw
         with pytest.raises(canopen.SdoAbortedError) as refused:
