@@ -379,6 +379,12 @@ def test_an_encoder_module_serves_a_plain_canopen_master():
         with pytest.raises(canopen.SdoAbortedError) as refused:
             node.sdo[ol.JOINT_ANGLE][1].raw = 5
         assert refused.value.code == 0x06010002  # read only
+        node.sdo[ol.HEARTBEAT_PRODUCER_TIME].raw = 50
+        assert node.nmt.wait_for_heartbeat(TIMEOUT) == 'OPERATIONAL'
+        node.nmt.state = 'RESET'  # reset node: boot-up, PRE-OPERATIONAL, the EDS defaults
+        node.nmt.wait_for_bootup(TIMEOUT)
+        assert node.sdo[ol.TPDO1_COMMUNICATION][2].raw == 1
+        assert node.sdo[ol.HEARTBEAT_PRODUCER_TIME].raw == 0
     finally:
         bus.close()
 
