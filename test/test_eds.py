@@ -10,12 +10,12 @@ import itertools
 from pathlib import Path
 import re
 
+import can
 from can.interfaces.virtual import VirtualBus
 import canopen
 from canopen.objectdictionary import ODVariable
 import pytest
-
-from ros_support import installed_executable, NodeProcess, wait_for
+from ros_support import NodeProcess, private_bus, wait_for
 from snake_path_follower.hardware import eds_check, eds_files
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig
@@ -23,6 +23,7 @@ from snake_path_follower.hardware.drive_master import DriveMaster
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import SetpointGenerator
 from snake_path_follower.node_processes import installed_config
+import yaml
 
 _channels = itertools.count()
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,16 +144,36 @@ def test_a_simulated_drive_built_from_that_eds_lacks_the_object(drive_without_li
 
 
 def test_the_installed_bridge_refuses_to_start_and_names_the_object(drive_without_limits):
-    assert installed_executable('hardware_bridge')
-    with NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
-                     {'drive_eds': str(drive_without_limits)}) as process:
-        wait_for(lambda: not process.alive(), 30.0, what='exit on the EDS check')
-        assert process.process.returncode == 1
-        output = process.output()
-        assert 'invalid parameters: drive_eds' in output
-        assert '0x607D:01 missing (needed for: cable_travel / feed_travel minimum)' in output
-        assert '0x607D:02 missing' in output
-        assert 'drives, ' not in output  # the start-up line: the CAN side never started
+    """mock_robot simulates drives built from that EDS; the bridge, told so, never starts."""
+    bus = private_bus()
+    eds = {'drive_eds': str(drive_without_limits)}
+    group = yaml.safe_load(open(installed_config('mock.yaml')))['/**']['ros__parameters']
+    listener = can.Bus(interface='udp_multicast', channel=group['channel'],
+                       port=bus['udp_port'], fd=False)
+    try:
+        with NodeProcess('mock_robot', [installed_config('mock.yaml')], {**bus, **eds}) as robot:
+            robot.wait_for_output('simulating 19 drives', 30.0)
+            with NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
+                                                 installed_config('mock.yaml')],
+                             {**bus, **eds}) as bridge:
+                wait_for(lambda: not bridge.alive(), 30.0, what='exit on the EDS check')
+                assert bridge.process.returncode == 1
+                output = bridge.output()
+                assert 'invalid parameters: drive_eds' in output
+                assert '0x607D:01 missing (needed for: cable_travel / feed_travel minimum)' \
+                    in output
+                assert '0x607D:02 missing' in output
+            assert robot.alive()
+        # the bridge never opened the bus: no NMT command, no SDO request, no SYNC, no RPDO
+        frames = []
+        while (message := listener.recv(timeout=0.2)) is not None:
+            frames.append(message.arbitration_id)
+        assert not [c for c in frames if c == ol.NMT_COB_ID or c == ol.SYNC_COB_ID
+                    or ol.SDO_RX_BASE < c < ol.SDO_RX_BASE + 0x80
+                    or ol.RPDO1_BASE < c < ol.RPDO1_BASE + 0x80], frames
+        assert frames, 'the listener heard nothing: the simulated robot was not on this bus'
+    finally:
+        listener.shutdown()
 
 
 def test_the_doc_holds_the_required_objects_of_the_shipped_eds():
