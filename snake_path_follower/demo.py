@@ -2,17 +2,20 @@
 The main job: the real planner and hardware bridge (mock CAN) follow a path, with plots.
 
 Starts `planner`, `hardware_bridge` (config/mock.yaml) and `path_publisher` as separate
-processes from the installed executables with their installed YAML files, records what comes
-back over the topics, shows progress, stops every process it started, prints a summary and
-writes plots and summary.json. Exit status 0 only when the planner reached done within limits.
+processes from the installed executables with their installed YAML files, records every topic
+of the run into a rosbag2 bag (MCAP), shows progress, stops every process it started, then
+computes the summary and the plots from the bag (demo_report) and writes them with
+summary.json. Exit status 0 only when the verdict is OK (demo_verdict: done within the limits,
+tracking and encoder period within their thresholds); otherwise it says what failed.
 
     demo [--scenario s_bend|conic_helix|sinusoid|second_helix] [--path-file FILE]
-         [--speedup FACTOR] [--output DIR] [--timeout S]
+         [--speedup FACTOR] [--output DIR] [--bag DIR] [--timeout S]
+    demo --from-bag BAG [--output DIR]     the summary and plots of a recorded run, again
 """
 
 import argparse
-import json
 import os
+import shutil
 import sys
 import threading
 import time
@@ -21,12 +24,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.node_processes import installed_config, NodeProcess
+from snake_path_follower.nodes.topic_recorder import DEPTH, TopicRecorder
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
+from snake_path_follower.recording import BagWriter
 import yaml
 
 PAPER_STEP_PERIOD = 0.2  # s, one step every 0.2 s as in the paper's experiments
@@ -43,80 +49,78 @@ def parse_args(argv):
     parser.add_argument('--speedup', type=float, default=1.0,
                         help='run the motion this many times faster than real time')
     parser.add_argument('--output', default='demo_output', help='folder for plots and summary')
+    parser.add_argument('--bag', help='rosbag2 folder to record into (default OUTPUT/bag; '
+                        'must not exist unless it is the default)')
+    parser.add_argument('--from-bag', metavar='BAG',
+                        help='run nothing: compute the summary and plots of a recorded bag')
     parser.add_argument('--timeout', type=float, default=None,
                         help='give up after this many seconds (default: generous for the path)')
     parser.add_argument('--quiet', action='store_true', help='no progress line')
     args = parser.parse_args(argv)
+    if args.from_bag and not os.path.isfile(os.path.join(args.from_bag, 'metadata.yaml')):
+        parser.error(f'--from-bag {args.from_bag}: not a rosbag2 folder (no metadata.yaml)')
+    if args.bag and os.path.exists(args.bag):
+        parser.error(f'--bag {args.bag} exists already; give a new folder')
     if not 0.1 <= args.speedup <= 50.0:
         parser.error('--speedup must be between 0.1 and 50')
     return args
 
 
-class DemoRecorder:
-    """Subscribes to what the nodes publish and keeps it as time series."""
+# Subscribed before the nodes start, so that their first messages are in the bag; every
+# other topic of the run (path, markers, rosout, ...) is recorded from its discovery on.
+EARLY_TOPICS = [(name, msgtype, QoSProfile(depth=DEPTH)) for name, msgtype in (
+    ('/joint_commands', 'sensor_msgs/msg/JointState'),
+    ('/feed_command', 'sensor_msgs/msg/JointState'),
+    ('/joint_states', 'sensor_msgs/msg/JointState'),
+    ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray'))]
 
-    def __init__(self, node, start_time):
-        self.start = start_time
-        self.commands = demo_report.Series()
-        self.feed = demo_report.Series()
-        self.measured = demo_report.Series()
-        self.compute_ms = []
+
+class ProgressWatch:
+    """Follows the run live (planner state and progress, bridge ready); the bag has the rest."""
+
+    def __init__(self, node):
         self.planner_state = 'starting'
         self.planner_values = {}
         self.bridge_values = {}
+        self.commands = 0
+        self.measured = 0
         self._lock = threading.Lock()
         node.create_subscription(JointState, 'joint_commands', self._on_command, 100)
-        node.create_subscription(JointState, 'feed_command', self._on_feed, 100)
         node.create_subscription(JointState, 'joint_states', self._on_measured, 100)
         node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 100)
 
-    def _time(self, msg):
-        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 - self.start
-
     def _on_command(self, msg):
         with self._lock:
-            self.commands.append(self._time(msg), msg.name, msg.position, msg.velocity)
-
-    def _on_feed(self, msg):
-        with self._lock:
-            self.feed.append(self._time(msg), msg.name, msg.position, msg.velocity)
+            self.commands += 1
 
     def _on_measured(self, msg):
         with self._lock:
-            self.measured.append(self._time(msg), msg.name, msg.position, msg.velocity)
+            self.measured += 1
 
     def _on_diagnostics(self, msg):
         with self._lock:
             for status in msg.status:
+                values = {item.key: item.value for item in status.values}
                 if status.name.startswith('planner'):
-                    self._on_planner_status(status)
+                    self.planner_values = values
+                    self.planner_state = values.get(
+                        'state', status.message.split(':')[0].strip())
                 elif status.name == 'hardware_bridge: bridge':
-                    self.bridge_values = {item.key: item.value for item in status.values}
-
-    def _on_planner_status(self, status):
-        values = {item.key: item.value for item in status.values}
-        self.planner_values = values
-        self.planner_state = values.get('state', status.message.split(':')[0].strip())
-        compute = values.get('compute_time_ms')
-        if compute not in (None, '') and self.planner_state in ('following', 'retracting'):
-            try:
-                self.compute_ms.append(float(compute))
-            except ValueError:
-                pass
+                    self.bridge_values = values
 
     def ready(self, node):
         """Tell whether both nodes are up: planner idle and heard, bridge enabled and measuring."""
         with self._lock:
             planner_idle = self.planner_state == 'idle'
             bridge_moving = self.bridge_values.get('motion_allowed') == 'true'
-            measuring = bool(self.measured.times)
+            measuring = self.measured > 0
         return (planner_idle and bridge_moving and measuring
                 and node.count_publishers('joint_commands') > 0
                 and node.count_publishers('feed_command') > 0)
 
     def snapshot(self):
         with self._lock:
-            return self.planner_state, dict(self.planner_values), len(self.commands.times)
+            return self.planner_state, dict(self.planner_values), self.commands
 
 
 def resolve_path(args):
@@ -163,7 +167,27 @@ def sped_up_robot(speedup):
     }
 
 
+def bridge_setting(name):
+    """Return a parameter of the installed mock.yaml (what the demo's bridge runs with)."""
+    with open(installed_config('mock.yaml')) as stream:
+        return yaml.safe_load(stream)['hardware_bridge']['ros__parameters'][name]
+
+
+def bag_folder(args):
+    """Where the bag goes: --bag (new), or OUTPUT/bag, replacing the previous demo's bag."""
+    if args.bag:
+        return args.bag
+    default = os.path.join(args.output, 'bag')
+    if os.path.isfile(os.path.join(default, 'metadata.yaml')):
+        shutil.rmtree(default)
+    elif os.path.exists(default):
+        raise FileExistsError(f'{default} exists and is not a bag; move it or give --bag')
+    return default
+
+
 def run(args):
+    if args.from_bag:
+        return show_report(args.from_bag, args.output)
     try:
         points, label, publisher_parameters = resolve_path(args)
     except PathFileError as error:
@@ -175,18 +199,28 @@ def run(args):
     expected = min(path_length, sum(link_lengths)) / 0.005 * step_period
     timeout = args.timeout or 60.0 + 3.0 * expected
     os.makedirs(args.output, exist_ok=True)
+    try:
+        bag = bag_folder(args)
+    except FileExistsError as error:
+        print(f'demo: {error}', file=sys.stderr)
+        return 2
 
     rclpy.init()
     node = rclpy.create_node('demo_recorder')
-    start = time.time()
-    recorder = DemoRecorder(node, start)
+    writer = BagWriter(bag)
+    writer.set_run_info(
+        path=label, scenario='' if args.path_file else args.scenario,
+        step_period_s=step_period, speedup=args.speedup,
+        link_lengths=link_lengths, joint_limit=joint_limit,
+        joint_states_period=float(bridge_setting('joint_states_period')))
+    recorder = TopicRecorder(node, writer, EARLY_TOPICS)
+    watch = ProgressWatch(node)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     processes = []
     reached_done = came_up = False
-    motion_start = start
     try:
         processes.append(NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
                                      sped_up_robot(args.speedup)))
@@ -194,23 +228,23 @@ def run(args):
                                      {'step_period': step_period}))
         # The path goes out only once both nodes are up and this recorder hears them, so
         # that the first step is recorded and the bridge executes it.
-        came_up = wait_until_ready(recorder, node, processes, timeout=60.0)
+        came_up = wait_until_ready(watch, node, processes, timeout=60.0)
         if came_up:
-            motion_start = time.time()
             processes.append(NodeProcess(
                 'path_publisher', [installed_config('path_publisher.yaml')],
                 publisher_parameters))
             print(f'demo: following {label} ({path_length:.3f} m), one step every '
                   f'{step_period * 1e3:.0f} ms, bridge in mock-CAN mode')
-            reached_done = wait_until_finished(recorder, processes, timeout, args.quiet)
+            reached_done = wait_until_finished(watch, processes, timeout, args.quiet)
+            time.sleep(0.3)  # the last joint_states and diagnostics into the bag
     except KeyboardInterrupt:
         print('\ndemo: interrupted')
     finally:
         codes = {process.name: process.stop() for process in processes}
         executor.shutdown(timeout_sec=2.0)
+        recorder.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    wall_time = time.time() - motion_start
     for process in processes:
         if codes.get(process.name) not in (0, None) or not reached_done:
             tail = '\n    '.join(process.output().strip().splitlines()[-8:])
@@ -218,14 +252,24 @@ def run(args):
         process.close()
     if not came_up:
         return 1
-    return report(args, recorder, points, link_lengths, joint_limit, reached_done, wall_time,
-                  label, step_period)
+    return show_report(bag, args.output)
 
 
-def wait_until_ready(recorder, node, processes, timeout):
+def show_report(bag, output):
+    """Compute, print and write the summary and plots of a bag; exit status 0 only if OK."""
+    try:
+        summary = demo_report.report(bag, output)
+    except (OSError, ValueError) as error:
+        print(f'demo: cannot read the bag: {error}', file=sys.stderr)
+        return 2
+    print('\n'.join(demo_report.summary_lines(summary)))
+    return 0 if summary['ok'] else 1
+
+
+def wait_until_ready(watch, node, processes, timeout):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if recorder.ready(node):
+        if watch.ready(node):
             return True
         if not all(process.alive() for process in processes):
             break
@@ -237,13 +281,13 @@ def wait_until_ready(recorder, node, processes, timeout):
     return False
 
 
-def wait_until_finished(recorder, processes, timeout, quiet):
+def wait_until_finished(watch, processes, timeout, quiet):
     """Show progress until the planner is done; False on error, a dead process or timeout."""
     deadline = time.monotonic() + timeout
     on_terminal = sys.stdout.isatty()
     shown = None
     while time.monotonic() < deadline:
-        state, values, steps = recorder.snapshot()
+        state, values, steps = watch.snapshot()
         line = f'  {state:<11} step {steps:4d}  progress {_percent(values.get("progress"))}'
         if not quiet and on_terminal:
             print('\r' + line, end='', flush=True)
@@ -270,98 +314,6 @@ def _percent(progress):
         return f'{100.0 * float(progress):5.1f} %'
     except (TypeError, ValueError):
         return '    - '
-
-
-def report(args, recorder, points, link_lengths, joint_limit, reached_done, wall_time, label,
-           step_period):
-    if not recorder.commands.times:
-        print('demo: no joint commands were received')
-        return 1
-    summary = demo_report.summarise(
-        recorder.commands, recorder.feed, recorder.measured, recorder.compute_ms, points,
-        link_lengths, joint_limit, reached_done, wall_time)
-    summary.update({'path': label, 'step_period_s': step_period, 'speedup': args.speedup})
-    # The planner's own totals cover every step; the sampled values only some of them.
-    for key, name in (('planner_compute_ms_mean', 'mean_compute_time_ms'),
-                      ('planner_compute_ms_max', 'max_compute_time_ms'),
-                      ('first_command_latency_ms', 'first_command_latency_ms')):
-        try:
-            summary[key] = round(float(recorder.planner_values[name]), 4)
-        except (KeyError, ValueError):
-            pass
-    c_time, c_pos, _ = recorder.commands.arrays()
-    f_time, f_pos, _ = recorder.feed.arrays()
-    steps = min(len(c_time), len(f_time))
-    pitch, yaw = demo_report.split_joint_angles(recorder.commands.names, c_pos[:steps])
-    bodies = demo_report.body_points(f_pos[:steps, 0], pitch, yaw, link_lengths)
-    measured_bodies = measured_body_samples(recorder, link_lengths)
-    envelope = os.path.join(args.output, 'envelope.png')
-    joints = os.path.join(args.output, 'joints.png')
-    demo_report.plot_envelope(envelope, points, bodies, measured_bodies,
-                              title=f'{label}: body at every step over the desired path')
-    demo_report.plot_joints(joints, recorder.commands, recorder.measured,
-                            title=f'{label}: joints, commanded (solid) and measured (dashed)')
-    summary['plots'] = [envelope, joints]
-    save_recording(os.path.join(args.output, 'recording.npz'), recorder)
-    with open(os.path.join(args.output, 'summary.json'), 'w') as stream:
-        json.dump(summary, stream, indent=2)
-    print_summary(summary)
-    return 0 if summary['ok'] else 1
-
-
-def save_recording(filename, recorder):
-    """Keep the raw time series (s, rad, m) for a closer look, e.g. with numpy.load."""
-    arrays = {}
-    for prefix, series in (('command', recorder.commands), ('feed', recorder.feed),
-                           ('measured', recorder.measured)):
-        times, positions, velocities = series.arrays()
-        arrays.update({f'{prefix}_time': times, f'{prefix}_position': positions,
-                       f'{prefix}_velocity': velocities,
-                       f'{prefix}_names': np.array(series.names)})
-    np.savez_compressed(filename, **arrays)
-
-
-def measured_body_samples(recorder, link_lengths, count=12):
-    """Return a few measured body poses (encoders + feed) for the envelope plot."""
-    m_time, m_pos, _ = recorder.measured.arrays()
-    names = recorder.measured.names
-    if not len(m_time) or 'feed' not in names:
-        return []
-    pitch, yaw = demo_report.split_joint_angles(names, m_pos)
-    feed = m_pos[:, names.index('feed')]
-    picks = np.linspace(0, len(m_time) - 1, count).astype(int)
-    return demo_report.body_points(feed[picks], pitch[picks], yaw[picks], link_lengths)
-
-
-def print_summary(summary):
-    rows = [
-        ('reached done', summary['reached_done']),
-        ('steps', summary['steps']),
-        ('wall time', f"{summary['wall_time_s']:.1f} s"),
-        ('max commanded bending', f"{summary['max_commanded_bending_deg']:.3f} deg "
-                                  f"(limit {summary['joint_limit_deg']:.2f})"),
-        ('max measured bending', _optional(summary.get('max_measured_bending_deg'), 'deg')),
-        ('tip deviation (commanded)', f"{summary['tip_deviation_mm']:.4f} mm"),
-        ('body deviation (commanded)', f"{summary['body_deviation_mm']:.2f} mm"),
-        ('planner compute per step', _optional(summary['planner_compute_ms_mean'], 'ms mean') +
-         ', ' + _optional(summary['planner_compute_ms_max'], 'ms max')),
-        ('path to first command', _optional(summary.get('first_command_latency_ms'),
-                                            'ms (inside the planner)')),
-        ('encoder period', _optional(summary.get('encoder_period_ms_mean'), 'ms mean') + ', ' +
-         _optional(summary.get('encoder_period_jitter_ms_p99'), 'ms p99 jitter')),
-        ('tracking (measured vs commanded)',
-         _optional(summary.get('tracking_error_deg_rms'), 'deg RMS') + ', ' +
-         _optional(summary.get('tracking_error_deg_max'), 'deg max') + ', lag ' +
-         _optional(summary.get('tracking_lag_ms'), 'ms')),
-        ('plots', ', '.join(summary['plots'])),
-        ('result', 'OK' if summary['ok'] else 'FAILED'),
-    ]
-    width = max(len(name) for name, _ in rows)
-    print('\n'.join(f'  {name:<{width}}  {value}' for name, value in rows))
-
-
-def _optional(value, unit):
-    return 'n/a' if value is None else f'{value} {unit}'
 
 
 def main(argv=None):

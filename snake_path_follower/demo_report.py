@@ -1,18 +1,32 @@
 """
-What the demo measured, as figures and plots (numpy and matplotlib, no ROS).
+What the demo measured, as figures and plots, computed from its rosbag2 recording (no ROS).
 
-A run is a set of time series taken off the topics: the planner's commands (`joint_commands`,
-`feed_command`), the bridge's measured `joint_states`, and the planner's per-step compute time.
-`summarise` turns them into the figures the demo prints and writes to summary.json; `plot_*`
-draw the paper's kind of figures (body envelope over the path, joint angles and velocities,
-commanded against measured).
+A run is what the bag holds: the planner's commands (`joint_commands`, `feed_command`), the
+bridge's measured `joint_states`, the planner's `diagnostics` (state, per-step compute time)
+and the `path` it followed (the deviation is judged against a scenario's own curve, of
+which the published path is a resampling). `run_from_recording` turns the bag's messages into time series,
+`summarise` into the figures the demo prints and writes to summary.json (with the verdict of
+demo_verdict), `plot_*` into the paper's kind of figures (body envelope over the path, joint
+angles and velocities, commanded against measured). `report` does all of it for a bag, which
+is how `demo --from-bag BAG` recomputes a shared recording.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
+import json
+import os
 
 import numpy as np
+from snake_path_follower import demo_verdict
 from snake_path_follower.core import forward_kinematics, TargetPath
 from snake_path_follower.core.kinematics import bending_of, joint_names
+from snake_path_follower.path_files import scenario_names, scenario_points
+from snake_path_follower.recording import read_bag
+
+# The demo's topics as the bag names them (the nodes run without a namespace).
+COMMAND_TOPIC, FEED_TOPIC = '/joint_commands', '/feed_command'
+MEASURED_TOPIC, DIAGNOSTICS_TOPIC, PATH_TOPIC = '/joint_states', '/diagnostics', '/path'
+MARKER_TOPIC = '/planner/markers'
 
 
 @dataclass
@@ -67,54 +81,230 @@ def deviation_from(path, bodies, samples_per_link=8):
     return tip, body
 
 
-def summarise(commands, feed_commands, measured, compute_ms, ideal_points, link_lengths,
-              joint_limit, reached_done, wall_time):
-    """Return the demo's figures as a JSON-ready dict (angles in deg, lengths in mm)."""
-    ideal = TargetPath(ideal_with_feed_axis(ideal_points, sum(link_lengths)))
-    c_time, c_pos, c_vel = commands.arrays()
-    f_time, f_pos, _ = feed_commands.arrays()
-    m_time, m_pos, m_vel = measured.arrays()
-    c_pitch, c_yaw = split_joint_angles(commands.names, c_pos)
+@dataclass
+class Run:
+    """One run as the bag recorded it; times in s from the start of the recording."""
+
+    commands: Series = field(default_factory=Series)
+    feed: Series = field(default_factory=Series)
+    measured: Series = field(default_factory=Series)
+    compute_ms: list = field(default_factory=list)  # per step, sampled by the diagnostics
+    planner_values: dict = field(default_factory=dict)  # the planner's last status values
+    final_state: str = 'none'
+    reached_done: bool = False
+    wall_time: float = 0.0  # from the path's arrival to done (or to the last status)
+    path_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    info: dict = field(default_factory=dict)  # what the demo kept in the bag's custom_data
+
+
+def run_from_recording(recording):
+    """Return the Run that a recording.Recording of the demo's topics holds."""
+    start = recording.start_ns
+    run = Run(info=dict(recording.run_info))
+
+    def stamp(msg):
+        return (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec - start) * 1e-9
+
+    for topic, series in ((COMMAND_TOPIC, run.commands), (FEED_TOPIC, run.feed),
+                          (MEASURED_TOPIC, run.measured)):
+        for _, msg in recording.messages.get(topic, ()):
+            series.append(stamp(msg), msg.name, msg.position, msg.velocity)
+    paths = recording.messages.get(PATH_TOPIC, ())
+    if paths:
+        run.path_points = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
+                                    for p in paths[-1][1].poses], dtype=float).reshape(-1, 3)
+    begin = paths[0][0] if paths else start
+    end = begin
+    for log_time, msg in recording.messages.get(DIAGNOSTICS_TOPIC, ()):
+        for status in msg.status:
+            if status.name.startswith('planner'):
+                _take_planner_status(run, status)
+                if not run.reached_done:
+                    end = log_time
+                run.reached_done = run.reached_done or run.final_state == 'done'
+    run.wall_time = max(0.0, (end - begin) * 1e-9)
+    return run
+
+
+def _take_planner_status(run, status):
+    values = {item.key: item.value for item in status.values}
+    run.planner_values = values
+    run.final_state = values.get('state', status.message.split(':')[0].strip())
+    compute = values.get('compute_time_ms')
+    if compute not in (None, '') and run.final_state in ('following', 'retracting'):
+        try:
+            run.compute_ms.append(float(compute))
+        except ValueError:
+            pass
+
+
+def summarise(run, link_lengths, joint_limit, thresholds=demo_verdict.Thresholds()):
+    """Return the demo's figures and verdict as a JSON-ready dict (deg, mm, ms)."""
+    summary = {'reached_done': bool(run.reached_done), 'final_state': run.final_state,
+               'steps': 0, 'wall_time_s': round(float(run.wall_time), 3),
+               'joint_limit_deg': round(float(np.degrees(joint_limit)), 4)}
+    if run.commands.times and run.feed.times:
+        _commanded_figures(summary, run, link_lengths)
+        _measured_figures(summary, run, thresholds)
+        summary['within_limits'] = bool(
+            summary['max_commanded_bending_deg'] <= summary['joint_limit_deg'] + 1e-4
+            and summary.get('max_measured_bending_deg', 0.0)
+            <= summary['joint_limit_deg'] + np.degrees(1e-3))
+    summary['thresholds'] = thresholds.as_dict()
+    summary['failures'] = demo_verdict.failures(summary, thresholds)
+    summary['ok'] = not summary['failures']
+    return summary
+
+
+def _commanded_figures(summary, run, link_lengths):
+    """Add steps, commanded bending, deviation from the path, the planner's compute times."""
+    c_time, c_pos, _ = run.commands.arrays()
+    f_time, f_pos, _ = run.feed.arrays()
+    c_pitch, c_yaw = split_joint_angles(run.commands.names, c_pos)
     steps = min(len(c_time), len(f_time))
-    bodies = body_points(f_pos[:steps, 0], c_pitch[:steps], c_yaw[:steps], link_lengths)
-    tip_dev, body_dev = deviation_from(ideal, bodies)
-    commanded_bend = max_bending(c_pitch, c_yaw)
-    summary = {
-        'reached_done': bool(reached_done),
-        'steps': int(steps),
-        'wall_time_s': round(float(wall_time), 3),
-        'joint_limit_deg': round(float(np.degrees(joint_limit)), 4),
-        'max_commanded_bending_deg': round(float(np.degrees(commanded_bend)), 4),
-        'tip_deviation_mm': round(tip_dev * 1e3, 4),
-        'body_deviation_mm': round(body_dev * 1e3, 3),
-        'planner_compute_ms_mean': _rounded(np.mean(compute_ms) if compute_ms else None),
-        'planner_compute_ms_max': _rounded(np.max(compute_ms) if compute_ms else None),
-    }
+    summary['steps'] = int(steps)
+    summary['max_commanded_bending_deg'] = round(
+        float(np.degrees(max_bending(c_pitch, c_yaw))), 4)
+    desired = desired_points(run)
+    if len(desired) >= 2:
+        ideal = TargetPath(ideal_with_feed_axis(desired, sum(link_lengths)))
+        bodies = body_points(f_pos[:steps, 0], c_pitch[:steps], c_yaw[:steps], link_lengths)
+        tip_dev, body_dev = deviation_from(ideal, bodies)
+        summary['tip_deviation_mm'] = round(tip_dev * 1e3, 4)
+        summary['body_deviation_mm'] = round(body_dev * 1e3, 3)
+    compute = run.compute_ms
+    summary['planner_compute_ms_mean'] = _rounded(np.mean(compute) if compute else None)
+    summary['planner_compute_ms_max'] = _rounded(np.max(compute) if compute else None)
+    # The planner's own totals cover every step; the sampled values only some of them.
+    for key, name in (('planner_compute_ms_mean', 'mean_compute_time_ms'),
+                      ('planner_compute_ms_max', 'max_compute_time_ms'),
+                      ('first_command_latency_ms', 'first_command_latency_ms')):
+        try:
+            summary[key] = round(float(run.planner_values[name]), 4)
+        except (KeyError, ValueError):
+            pass
+
+
+def desired_points(run):
+    """The path as the user gave it: a built-in scenario's curve, else the path in the bag."""
+    scenario = run.info.get('scenario')
+    return scenario_points(scenario) if scenario in scenario_names() else run.path_points
+
+
+def _measured_figures(summary, run, thresholds):
+    """Measured bending, encoder period and jitter, tracking against the commands."""
+    c_time, c_pos, _ = run.commands.arrays()
+    m_time, m_pos, _ = run.measured.arrays()
     # The encoders are judged while the snake moves: before the first command the three
     # processes are still starting up and share the CPU with discovery.
-    moving = (m_time >= c_time[0]) & (m_time <= c_time[-1] + 1.0) if len(c_time) else m_time < 0
-    if np.any(moving):
-        m_pitch, m_yaw = split_joint_angles(measured.names, m_pos[moving])
-        periods = np.diff(m_time[moving]) * 1e3
-        summary.update({
-            'max_measured_bending_deg': round(float(np.degrees(max_bending(m_pitch, m_yaw))), 4),
-            'encoder_period_ms_mean': _rounded(np.mean(periods) if len(periods) else None),
-            'encoder_period_jitter_ms_p99': _rounded(
-                np.percentile(np.abs(periods - 50.0), 99) if len(periods) else None),
-        })
-        lag, rms, worst = tracking_error(c_time, c_pos, commands.names, m_time[moving],
-                                         m_pos[moving], measured.names)
-        summary.update({
-            'tracking_lag_ms': _rounded(lag * 1e3, 1),
-            'tracking_error_deg_rms': _rounded(np.degrees(rms), 4),
-            'tracking_error_deg_max': _rounded(np.degrees(worst)),
-        })
-    limit_margin = np.radians(1e-6)
-    summary['within_limits'] = bool(
-        commanded_bend <= joint_limit + limit_margin
-        and np.radians(summary.get('max_measured_bending_deg', 0.0)) <= joint_limit + 1e-3)
-    summary['ok'] = bool(summary['reached_done'] and summary['within_limits'] and steps > 0)
+    moving = (m_time >= c_time[0]) & (m_time <= c_time[-1] + 1.0)
+    if not np.any(moving):
+        return
+    m_pitch, m_yaw = split_joint_angles(run.measured.names, m_pos[moving])
+    summary['max_measured_bending_deg'] = round(
+        float(np.degrees(max_bending(m_pitch, m_yaw))), 4)
+    periods = np.diff(m_time[moving]) * 1e3
+    if len(periods):
+        summary['encoder_period_ms_mean'] = _rounded(np.mean(periods))
+        summary['encoder_period_jitter_ms_p99'] = _rounded(
+            np.percentile(np.abs(periods - thresholds.encoder_period_ms), 99))
+    lag, rms, worst = tracking_error(c_time, c_pos, run.commands.names, m_time[moving],
+                                     m_pos[moving], run.measured.names)
+    summary['tracking_lag_ms'] = _rounded(lag * 1e3, 1)
+    summary['tracking_error_deg_rms'] = _rounded(np.degrees(rms), 4)
+    summary['tracking_error_deg_max'] = _rounded(np.degrees(worst))
+
+
+def report(bag, output, link_lengths=None, joint_limit=None,
+           thresholds=demo_verdict.Thresholds()):
+    """
+    Compute the summary and the plots of a demo bag; write them into `output`; return it.
+
+    The geometry is the one the demo kept in the bag; link_lengths/joint_limit override it
+    (for a bag recorded by other means).
+    """
+    run = run_from_recording(read_bag(bag))
+    info = run.info
+    link_lengths = [float(v) for v in (link_lengths or info.get('link_lengths') or [])]
+    joint_limit = float(joint_limit if joint_limit is not None else info.get('joint_limit', 0))
+    if not link_lengths or joint_limit <= 0.0:
+        raise ValueError(f'{bag}: no link lengths and joint limit in the bag; give them')
+    if 'joint_states_period' in info:
+        thresholds = dataclasses.replace(
+            thresholds, encoder_period_ms=float(info['joint_states_period']) * 1e3)
+    summary = summarise(run, link_lengths, joint_limit, thresholds)
+    summary.update({key: info[key] for key in ('path', 'step_period_s', 'speedup')
+                    if key in info})
+    summary['bag'] = str(bag)
+    os.makedirs(output, exist_ok=True)
+    summary['plots'] = []
+    if summary['steps']:
+        summary['plots'] = plot_run(run, link_lengths, output, info.get('path', 'path'))
+    with open(os.path.join(output, 'summary.json'), 'w') as stream:
+        json.dump(summary, stream, indent=2)
     return summary
+
+
+def plot_run(run, link_lengths, output, label):
+    """Draw envelope.png and joints.png of a run into `output`; return their file names."""
+    c_time, c_pos, _ = run.commands.arrays()
+    f_time, f_pos, _ = run.feed.arrays()
+    steps = min(len(c_time), len(f_time))
+    pitch, yaw = split_joint_angles(run.commands.names, c_pos[:steps])
+    bodies = body_points(f_pos[:steps, 0], pitch, yaw, link_lengths)
+    envelope = os.path.join(output, 'envelope.png')
+    joints = os.path.join(output, 'joints.png')
+    plot_envelope(envelope, desired_points(run), bodies, measured_body_samples(run, link_lengths),
+                  title=f'{label}: body at every step over the desired path')
+    plot_joints(joints, run.commands, run.measured,
+                title=f'{label}: joints, commanded (solid) and measured (dashed)')
+    return [envelope, joints]
+
+
+def measured_body_samples(run, link_lengths, count=12):
+    """Return a few measured body poses (encoders + feed) for the envelope plot."""
+    m_time, m_pos, _ = run.measured.arrays()
+    names = run.measured.names
+    if not len(m_time) or 'feed' not in names:
+        return []
+    pitch, yaw = split_joint_angles(names, m_pos)
+    feed = m_pos[:, names.index('feed')]
+    picks = np.linspace(0, len(m_time) - 1, count).astype(int)
+    return body_points(feed[picks], pitch[picks], yaw[picks], link_lengths)
+
+
+def summary_lines(summary):
+    """Return the summary as the demo prints it, one line per figure, the verdict last."""
+    def optional(key, unit):
+        value = summary.get(key)
+        return 'n/a' if value is None else f'{value} {unit}'
+
+    rows = [
+        ('reached done', summary['reached_done']),
+        ('steps', summary['steps']),
+        ('wall time', f"{summary['wall_time_s']:.1f} s (path received to done)"),
+        ('max commanded bending', optional('max_commanded_bending_deg', 'deg') +
+         f" (limit {summary['joint_limit_deg']:.2f})"),
+        ('max measured bending', optional('max_measured_bending_deg', 'deg')),
+        ('tip deviation (commanded)', optional('tip_deviation_mm', 'mm')),
+        ('body deviation (commanded)', optional('body_deviation_mm', 'mm')),
+        ('planner compute per step', optional('planner_compute_ms_mean', 'ms mean') + ', ' +
+         optional('planner_compute_ms_max', 'ms max')),
+        ('path to first command', optional('first_command_latency_ms',
+                                           'ms (inside the planner)')),
+        ('encoder period', optional('encoder_period_ms_mean', 'ms mean') + ', ' +
+         optional('encoder_period_jitter_ms_p99', 'ms p99 jitter')),
+        ('tracking (measured vs commanded)',
+         optional('tracking_error_deg_rms', 'deg RMS') + ', ' +
+         optional('tracking_error_deg_max', 'deg max') + ', lag ' +
+         optional('tracking_lag_ms', 'ms')),
+        ('bag', summary.get('bag', 'n/a')),
+        ('plots', ', '.join(summary.get('plots', ())) or 'none'),
+        ('result', 'OK' if summary['ok'] else 'FAILED'),
+    ]
+    rows += [('  failed', failure) for failure in summary['failures']]
+    width = max(len(name) for name, _ in rows)
+    return [f'  {name:<{width}}  {value}' for name, value in rows]
 
 
 def ideal_with_feed_axis(points, body_length):
