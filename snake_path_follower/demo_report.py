@@ -4,10 +4,10 @@ What the demo measured, as figures and plots, computed from its rosbag2 recordin
 A run is what the bag holds: the planner's commands (`joint_commands`, `feed_command`), the
 bridge's measured `joint_states`, the planner's `diagnostics` (state, per-step compute time)
 and the `path` it followed (the deviation is judged against a scenario's own curve, of
-which the published path is a resampling). `run_from_recording` turns the bag's messages into time series,
-`summarise` into the figures the demo prints and writes to summary.json (with the verdict of
-demo_verdict), `plot_*` into the paper's kind of figures (body envelope over the path, joint
-angles and velocities, commanded against measured). `report` does all of it for a bag, which
+which the published path is a resampling). `run_from_recording` turns the bag's messages
+into time series, `summarise` into the figures the demo prints and writes to summary.json
+(with the verdict of demo_verdict), `plot_*` into the paper's kind of figures (body envelope
+over the path, joint angles and velocities, commanded against measured). `report` does all of it for a bag, which
 is how `demo --from-bag BAG` recomputes a shared recording.
 """
 
@@ -186,7 +186,7 @@ def _commanded_figures(summary, run, link_lengths):
 
 
 def desired_points(run):
-    """The path as the user gave it: a built-in scenario's curve, else the path in the bag."""
+    """Return the path as the user gave it: a scenario's own curve, else the bag's path."""
     scenario = run.info.get('scenario')
     return scenario_points(scenario) if scenario in scenario_names() else run.path_points
 

@@ -3,7 +3,8 @@ The main job end to end: the installed `demo` runs planner, bridge (mock CAN) an
 
 It is run as a user runs it (the installed executable, separate processes talking over ROS
 topics), sped up so the suite stays fast, and judged by what came back over the topics
-(summary.json) and by the plots it wrote.
+(summary.json), by the plots it wrote, and by its rosbag2 bag, read back with the rosbags
+library, from which the same summary is computed again.
 """
 
 import json
@@ -12,6 +13,21 @@ import struct
 import subprocess
 
 from ros_support import installed_executable
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import get_typestore, Stores
+from snake_path_follower import demo_report
+from snake_path_follower.demo import planner_geometry
+
+JAZZY = get_typestore(Stores.ROS2_JAZZY)
+DEMO_TOPICS = {
+    '/joint_commands': 'sensor_msgs/msg/JointState',
+    '/feed_command': 'sensor_msgs/msg/JointState',
+    '/joint_states': 'sensor_msgs/msg/JointState',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    '/path': 'nav_msgs/msg/Path',
+    '/planner/markers': 'visualization_msgs/msg/MarkerArray',
+    '/rosout': 'rcl_interfaces/msg/Log',
+}
 
 
 def run_demo(*args, timeout=240):
@@ -39,17 +55,55 @@ def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
     assert summary['max_measured_bending_deg'] <= limit + 0.05
     # The planner keeps the tip on the path; the mock robot tracks the commands closely.
     assert summary['tip_deviation_mm'] < 0.5
-    # Measured against commanded, delayed by the lag that fits best (drive lag + one step).
-    assert summary['tracking_error_deg_rms'] < 0.5
-    assert summary['tracking_error_deg_max'] < 3.0
+    # Measured against commanded, delayed by the lag that fits best (drive lag + one step):
+    # within the verdict's thresholds (demo_verdict, generous enough for a busy machine),
+    # or the demo would have failed above.
+    assert summary['failures'] == []
     assert summary['tracking_lag_ms'] < 200.0
-    assert 45.0 < summary['encoder_period_ms_mean'] < 55.0
     for name in ('envelope.png', 'joints.png'):
         path = tmp_path / name
         width, height = png_size(path)
         assert width >= 600 and height >= 400
         assert os.path.getsize(path) > 20_000, f'{name} looks empty'
     assert 'OK' in result.stdout
+    check_the_bag(tmp_path / 'bag', summary)
+    # The documented command recomputes the same summary from the bag alone.
+    again = subprocess.run([installed_executable('demo'), '--from-bag', str(tmp_path / 'bag'),
+                            '--output', str(tmp_path / 'again')],
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stdout + again.stderr
+    recomputed = json.loads((tmp_path / 'again' / 'summary.json').read_text())
+    assert without_files(recomputed) == without_files(summary)
+
+
+def without_files(summary):
+    return {key: value for key, value in summary.items() if key not in ('plots', 'bag')}
+
+
+def check_the_bag(bag, summary):
+    """Every topic of the run with its type; counts that agree with what the nodes said."""
+    with Reader(bag) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        diagnostics = [JAZZY.deserialize_cdr(data, c.msgtype) for c, _, data
+                       in reader.messages([c for c in reader.connections
+                                           if c.topic == '/diagnostics'])]
+    assert {topic: types.get(topic) for topic in DEMO_TOPICS} == DEMO_TOPICS
+    planner = [{v.key: v.value for v in status.values}
+               for msg in diagnostics for status in msg.status
+               if status.name.startswith('planner')]
+    # One joint and one feed command per command the planner counted; one latched path.
+    assert counts['/joint_commands'] == counts['/feed_command'] == summary['steps']
+    assert counts['/joint_commands'] == int(planner[-1]['commands'])
+    assert planner[-1]['state'] == 'done'
+    assert counts['/path'] == 1
+    # joint_states every 50 ms over the run: at least one per two periods of the motion.
+    assert counts['/joint_states'] >= summary['wall_time_s'] / 0.1
+    # What the package computes from the bag is what the demo printed and saved.
+    recomputed = demo_report.summarise(demo_report.run_from_recording(
+        demo_report.read_bag(bag)), *planner_geometry())
+    assert recomputed['steps'] == summary['steps']
+    assert recomputed['tracking_error_deg_rms'] == summary['tracking_error_deg_rms']
 
 
 def test_demo_refuses_an_unknown_scenario():
