@@ -7,8 +7,8 @@ and the `path` it followed (the deviation is judged against a scenario's own cur
 which the published path is a resampling). `run_from_recording` turns the bag's messages
 into time series, `summarise` into the figures the demo prints and writes to summary.json
 (with the verdict of demo_verdict), `plot_*` into the paper's kind of figures (body envelope
-over the path, joint angles and velocities, commanded against measured). `report` does all of it for a bag, which
-is how `demo --from-bag BAG` recomputes a shared recording.
+over the path, joint angles and velocities, commanded against measured). `report` does all
+of it for a bag, which is how `demo --from-bag BAG` recomputes a shared recording.
 """
 
 import dataclasses
