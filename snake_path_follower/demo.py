@@ -3,13 +3,14 @@ The main job: the real planner and hardware bridge (mock CAN) follow a path, wit
 
 Starts `planner`, `hardware_bridge` (config/mock.yaml) and `path_publisher` as separate
 processes from the installed executables with their installed YAML files, records every topic
-of the run into a rosbag2 bag (MCAP), shows progress, stops every process it started, then
-computes the summary and the plots from the bag (demo_report) and writes them with
-summary.json. Exit status 0 only when the verdict is OK (demo_verdict: done within the limits,
-tracking and encoder period within their thresholds); otherwise it says what failed.
+of the run into a rosbag2 bag (MCAP) and every CAN frame into a candump log, shows progress,
+stops every process it started, then computes the summary and the plots from the bag
+(demo_report) and writes them with summary.json. Exit status 0 only when the verdict is OK
+(demo_verdict: done within the limits, tracking and encoder period within their thresholds);
+otherwise it says what failed.
 
     demo [--scenario s_bend|conic_helix|sinusoid|second_helix] [--path-file FILE]
-         [--speedup FACTOR] [--output DIR] [--bag DIR] [--timeout S]
+         [--speedup FACTOR] [--output DIR] [--bag DIR] [--can-trace FILE] [--timeout S]
     demo --from-bag BAG [--output DIR]     the summary and plots of a recorded run, again
 """
 
@@ -28,6 +29,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
+from snake_path_follower.hardware.can_trace import check_trace_file
 from snake_path_follower.node_processes import installed_config, NodeProcess
 from snake_path_follower.nodes.topic_recorder import DEPTH, TopicRecorder
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
@@ -51,6 +53,8 @@ def parse_args(argv):
     parser.add_argument('--output', default='demo_output', help='folder for plots and summary')
     parser.add_argument('--bag', help='rosbag2 folder to record into (default OUTPUT/bag; '
                         'must not exist unless it is the default)')
+    parser.add_argument('--can-trace', help='CAN trace of the run, every frame (.log candump, '
+                        '.asc, .blf; default OUTPUT/can_trace.log, next to the bag)')
     parser.add_argument('--from-bag', metavar='BAG',
                         help='run nothing: compute the summary and plots of a recorded bag')
     parser.add_argument('--timeout', type=float, default=None,
@@ -205,6 +209,13 @@ def run(args):
         print(f'demo: {error}', file=sys.stderr)
         return 2
 
+    can_trace = args.can_trace or os.path.join(args.output, 'can_trace.log')
+    try:
+        check_trace_file(can_trace)
+    except ValueError as error:
+        print(f'demo: {error}', file=sys.stderr)
+        return 2
+
     rclpy.init()
     node = rclpy.create_node('demo_recorder')
     writer = BagWriter(bag)
@@ -212,7 +223,8 @@ def run(args):
         path=label, scenario='' if args.path_file else args.scenario,
         step_period_s=step_period, speedup=args.speedup,
         link_lengths=link_lengths, joint_limit=joint_limit,
-        joint_states_period=float(bridge_setting('joint_states_period')))
+        joint_states_period=float(bridge_setting('joint_states_period')),
+        can_trace=os.path.abspath(can_trace))
     recorder = TopicRecorder(node, writer, EARLY_TOPICS)
     watch = ProgressWatch(node)
     executor = SingleThreadedExecutor()
@@ -222,8 +234,9 @@ def run(args):
     processes = []
     reached_done = came_up = False
     try:
-        processes.append(NodeProcess('hardware_bridge', [installed_config('mock.yaml')],
-                                     sped_up_robot(args.speedup)))
+        processes.append(NodeProcess(
+            'hardware_bridge', [installed_config('mock.yaml')],
+            {**sped_up_robot(args.speedup), 'can_trace_file': os.path.abspath(can_trace)}))
         processes.append(NodeProcess('planner', [installed_config('planner.yaml')],
                                      {'step_period': step_period}))
         # The path goes out only once both nodes are up and this recorder hears them, so

@@ -233,7 +233,7 @@ def report(bag, output, link_lengths=None, joint_limit=None,
         thresholds = dataclasses.replace(
             thresholds, encoder_period_ms=float(info['joint_states_period']) * 1e3)
     summary = summarise(run, link_lengths, joint_limit, thresholds)
-    summary.update({key: info[key] for key in ('path', 'step_period_s', 'speedup')
+    summary.update({key: info[key] for key in ('path', 'step_period_s', 'speedup', 'can_trace')
                     if key in info})
     summary['bag'] = str(bag)
     os.makedirs(output, exist_ok=True)
@@ -299,6 +299,7 @@ def summary_lines(summary):
          optional('tracking_error_deg_max', 'deg max') + ', lag ' +
          optional('tracking_lag_ms', 'ms')),
         ('bag', summary.get('bag', 'n/a')),
+        ('CAN trace', summary.get('can_trace', 'n/a')),
         ('plots', ', '.join(summary.get('plots', ())) or 'none'),
         ('result', 'OK' if summary['ok'] else 'FAILED'),
     ]

@@ -7,11 +7,13 @@ topics), sped up so the suite stays fast, and judged by what came back over the 
 library, from which the same summary is computed again.
 """
 
+import collections
 import json
 import os
 import struct
 import subprocess
 
+import can
 from ros_support import installed_executable
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
@@ -67,6 +69,7 @@ def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
         assert os.path.getsize(path) > 20_000, f'{name} looks empty'
     assert 'OK' in result.stdout
     check_the_bag(tmp_path / 'bag', summary)
+    check_the_can_trace(tmp_path / 'can_trace.log', summary)
     # The documented command recomputes the same summary from the bag alone.
     again = subprocess.run([installed_executable('demo'), '--from-bag', str(tmp_path / 'bag'),
                             '--output', str(tmp_path / 'again')],
@@ -80,8 +83,26 @@ def without_files(summary):
     return {key: value for key, value in summary.items() if key not in ('plots', 'bag')}
 
 
+def check_the_can_trace(trace, summary):
+    """Read the bridge's trace of the run frame by frame: SYNCs out, RPDOs out, TPDOs in."""
+    assert summary['can_trace'] == str(trace)
+    counts = collections.Counter()
+    for msg in can.LogReader(str(trace)):
+        counts[msg.arbitration_id, 'rx' if msg.is_rx else 'tx'] += 1
+    syncs = counts[0x80, 'tx']
+    assert syncs >= summary['wall_time_s'] / 0.01 * 0.5  # SYNC every 10 ms over the run
+    drives, encoders = range(1, 20), range(33, 39)
+    # Every drive answers every SYNC with its TPDO, every encoder module every 5th SYNC
+    # (one may be cut off at the end of the trace).
+    assert all(syncs - 1 <= counts[0x180 + i, 'rx'] <= syncs for i in drives)
+    assert all(syncs // 5 - 1 <= counts[0x180 + i, 'rx'] <= syncs // 5 + 1 for i in encoders)
+    # A control cycle sends one RPDO to each of the 19 drives.
+    rpdos = {counts[0x200 + i, 'tx'] for i in drives}
+    assert len(rpdos) == 1 and rpdos.pop() >= syncs / 2
+
+
 def check_the_bag(bag, summary):
-    """Every topic of the run with its type; counts that agree with what the nodes said."""
+    """Check every topic of the run, its type, and counts that agree with the nodes."""
     with Reader(bag) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         counts = {c.topic: c.msgcount for c in reader.connections}

@@ -28,6 +28,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError, DEFAULTS
+from snake_path_follower.hardware.can_trace import check_trace_file, open_traced_bus
 from snake_path_follower.hardware.drive_master import DriveMaster
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import (
@@ -93,10 +94,20 @@ class HardwareBridge(Node):
 
         self.generator = SetpointGenerator(self.config)
         self.mock = None
+        # Optional CAN trace (hardware/can_trace.py): the master then runs on a traced bus.
+        self.declare_parameter('can_trace_file', '', ParameterDescriptor(
+            description='record every CAN frame into this file (.log candump, .asc, .blf); '
+            "'' = no trace", read_only=True))
+        trace = self.get_parameter('can_trace_file').value
+        if trace:
+            check_trace_file(trace, error=ConfigError)
         if self.config.mock:
             self.mock = MockRobot(self.config, channel=self.config.channel,
                                   interface=self.config.interface).start()
-        self.master = DriveMaster(self.config, self.generator,
+        c = self.config
+        self._traced_bus = open_traced_bus(c.interface, c.channel, c.bitrate, trace) \
+            if trace else None
+        self.master = DriveMaster(self.config, self.generator, bus=self._traced_bus,
                                   logger=_Log(self.get_logger()))
 
         self._state_publisher = self.create_publisher(JointState, 'joint_states', 10)
@@ -317,6 +328,8 @@ class HardwareBridge(Node):
             if self._diagnostics_thread.is_alive():
                 self._diagnostics_thread.join(timeout=2.0)
             self.master.stop()
+            if self._traced_bus is not None:
+                self._traced_bus.shutdown()  # completes the trace file
             if self.mock is not None:
                 self.mock.stop()
 
