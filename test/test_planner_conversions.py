@@ -53,3 +53,11 @@ def test_joint_commands_layout():
     msg = joint_state(['feed'], [0.5], [0.1], Time(sec=3))
     assert msg.name == ['feed'] and list(msg.position) == [0.5] and list(msg.velocity) == [0.1]
     assert msg.header.stamp.sec == 3
+
+
+def test_commands_carry_no_negative_zero():
+    pitch, yaw = np.array([-0.0, 0.1]), np.array([0.0, -0.0])
+    msg = joint_state(joint_names(2), interleave(pitch, yaw), interleave(-pitch * 0.0, yaw),
+                      Time())
+    assert list(msg.position) == [0.0, 0.0, 0.1, 0.0]
+    assert all(math.copysign(1.0, v) == 1.0 for v in [*msg.position, *msg.velocity] if v == 0.0)

@@ -73,6 +73,8 @@ def joint_state(names, positions, velocities, stamp):
     msg = JointState()
     msg.header.stamp = stamp
     msg.name = list(names)
-    msg.position = [float(v) for v in positions]
-    msg.velocity = [float(v) for v in velocities]
+    # + 0.0 turns numpy's -0.0 (e.g. a zero velocity of a joint that moved down) into 0.0,
+    # which is what `ros2 topic echo` and a reader of the commands expect to see.
+    msg.position = [float(v) + 0.0 for v in positions]
+    msg.velocity = [float(v) + 0.0 for v in velocities]
     return msg

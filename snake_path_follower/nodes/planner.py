@@ -281,7 +281,7 @@ class Planner(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status.append(DiagnosticStatus(
             level=level, name=self._status_name, message=status['state'],
-            hardware_id=self._session.config.frame_id,
+            hardware_id=self.get_name(),  # the planner is software: no device, its node
             values=[KeyValue(key=k, value=v) for k, v in values.items()]))
         self._diagnostics_publisher.publish(msg)
 

@@ -11,6 +11,7 @@ import gc
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 
 # What every node refuses at start with 'invalid parameters: <reason>'.
 PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
@@ -37,7 +38,9 @@ def run_node(make_node, name, args=None, *, start_errors=None, threads=4):
         # otherwise stop the timers and the CAN thread for tens of milliseconds.
         gc.collect()
         gc.freeze()
-        executor = MultiThreadedExecutor(num_threads=threads)
+        # One thread: the single-threaded executor (rclpy warns about a multi-threaded one).
+        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(
+            num_threads=threads)
         executor.add_node(node)
         executor.spin()
     except tuple(t for types in start_errors for t in types) as error:
