@@ -2,16 +2,21 @@
 What ROS tools see: the installed RViz view matches what the nodes publish, and more.
 
 The view's fixed frame, topics and QoS; the planner's diagnostics name the node as their
-hardware_id.
+hardware_id; the README's `ros2 topic pub` path matches the planner's QoS and is accepted.
 
 The markers are taken from a real planner following a path, so the view is checked against
 what the planner sends (frame, namespaces), not against a copy of its names.
 """
 
+import os
+import re
+
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 import numpy as np
 from ros_support import installed_config, LATCHED_PATH, wait_for
+from snake_path_follower.nodes.conversions import path_message_points
 from snake_path_follower.nodes.path_publisher import path_message
 from snake_path_follower.nodes.planner import Planner
 from visualization_msgs.msg import MarkerArray
@@ -57,3 +62,23 @@ def test_the_planners_diagnostics_name_the_node_not_a_frame(ros):
     wait_for(lambda: diagnostics.messages, 10.0, what='planner diagnostics')
     assert {status.hardware_id for msg in diagnostics.messages for status in msg.status} == {
         'planner'}
+
+
+def test_the_readmes_topic_pub_path_is_one_the_planner_accepts():
+    readme = open(os.path.join(os.path.dirname(__file__), '..', 'README.md')).read()
+    command = re.search(r'ros2 topic pub (.*?)"(\{header.*?\})"', readme, re.S)
+    assert command, 'the README shows a ros2 topic pub line for a Path'
+    options, fields = command.group(1), yaml.safe_load(command.group(2))
+    # The QoS the planner's latched subscription needs to match.
+    assert '--qos-durability transient_local' in options
+    assert '--qos-reliability reliable' in options and '/path nav_msgs/msg/Path' in options
+    msg = Path()
+    msg.header.frame_id = fields['header']['frame_id']
+    for entry in fields['poses']:
+        pose = PoseStamped()
+        position = entry['pose']['position']
+        pose.pose.position.x, pose.pose.position.y = position['x'], position['y']
+        pose.pose.position.z = position['z']
+        msg.poses.append(pose)
+    points = path_message_points(msg, 'snake_base')
+    assert len(points) >= 2 and np.allclose(points[0], 0.0)  # starts at the tip
