@@ -4,6 +4,7 @@
 #
 #   make demo   planner + hardware bridge (mock CAN) follow the paper's S-bend, with plots
 #   make test   colcon build + colcon test, pytest's own summary, non-zero on any failure
+#   make test-noble   the same on Ubuntu 24.04's numpy, PyYAML, matplotlib and python-can
 #
 # Extra arguments: make demo DEMO_ARGS="--scenario helix --speedup 4"
 
@@ -16,7 +17,14 @@ DEMO_ARGS ?=
 COLCON := source $(VENV)/bin/activate && colcon
 COLCON_ARGS := --base-paths . --build-base build --install-base install
 
-.PHONY: demo test build venv bench reproduce lock clean
+# The same suite on the versions Ubuntu 24.04 (a Jazzy robot) ships for numpy, PyYAML,
+# matplotlib and python-can (requirements/noble.txt), in a venv and colcon spaces of its own.
+NOBLE_VENV := .venv-noble
+NOBLE_STAMP := $(NOBLE_VENV)/.installed-$(shell cat requirements/lock.txt requirements/top-level.in requirements/noble.txt | md5sum | cut -c1-12)
+NOBLE_COLCON := source $(NOBLE_VENV)/bin/activate && colcon --log-base log-noble
+NOBLE_ARGS := --base-paths . --build-base build-noble --install-base install-noble
+
+.PHONY: demo test build venv bench reproduce lock clean test-noble build-noble
 
 venv: $(STAMP)
 
@@ -38,6 +46,26 @@ test: build
 	status=$$?; \
 	$(COLCON) test-result --test-result-base build --verbose && exit $$status
 
+$(NOBLE_STAMP): requirements/lock.txt requirements/top-level.in requirements/noble.txt
+	rm -rf $(NOBLE_VENV)
+	$(PYTHON) -m venv $(NOBLE_VENV)
+	$(PYTHON) requirements/with_pins.py requirements/noble.txt requirements/lock.txt > $(NOBLE_VENV)/lock.txt
+	$(PYTHON) requirements/with_pins.py requirements/noble.txt requirements/top-level.in > $(NOBLE_VENV)/top-level.in
+	$(NOBLE_VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r $(NOBLE_VENV)/top-level.in -c $(NOBLE_VENV)/lock.txt
+	$(NOBLE_VENV)/bin/python -m pip check
+	touch $(NOBLE_VENV)/COLCON_IGNORE
+	touch $@
+
+build-noble: $(NOBLE_STAMP)
+	$(NOBLE_COLCON) build $(NOBLE_ARGS) --event-handlers console_cohesion+
+
+test-noble: build-noble
+	rm -rf build-noble/snake_path_follower/pytest_results
+	$(NOBLE_COLCON) test $(NOBLE_ARGS) --event-handlers console_direct+ \
+		--pytest-args -p no:cacheprovider -o console_output_style=classic; \
+	status=$$?; \
+	$(NOBLE_COLCON) test-result --test-result-base build-noble --verbose && exit $$status
+
 demo: build
 	source install/setup.bash && install/snake_path_follower/lib/snake_path_follower/demo $(DEMO_ARGS)
 
@@ -54,4 +82,4 @@ lock:
 	/tmp/spf-lock/bin/pip freeze --all | grep -v '^pip==' > requirements/lock.txt
 
 clean:
-	rm -rf build install log $(VENV)
+	rm -rf build install log $(VENV) build-noble install-noble log-noble $(NOBLE_VENV)
