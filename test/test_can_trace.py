@@ -2,7 +2,8 @@
 CAN traces: every frame sent and received, in python-can's formats, read back frame by frame.
 
 TracedBus on python-can's `virtual` interface with a second bus as the other side, in each
-documented format; then the bridge (mock CAN, in-process) with `can_trace_file`, whose trace
+documented format; then the bridge with `can_trace_file` and a simulated robot (in-process,
+on a virtual channel; the demo's test reads a trace taken on udp_multicast), whose trace
 must hold the whole CANopen conversation: NMT, the SDO configuration of all 25 nodes (requests
 sent, responses received), SYNC, the RPDOs out and the TPDOs and heartbeats in.
 """
@@ -14,8 +15,9 @@ import can
 import pytest
 from rclpy.parameter import Parameter
 from ros_support import wait_for
-from snake_path_follower.hardware.bus_config import ConfigError
+from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
 from snake_path_follower.hardware.can_trace import check_trace_file, TracedBus
+from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.nodes.hardware_bridge import HardwareBridge
 
 _channels = itertools.count()
@@ -70,17 +72,19 @@ def test_a_trace_name_it_cannot_write_is_refused(name, reason):
 
 def test_the_bridge_traces_the_whole_canopen_conversation(ros, tmp_path):
     trace = tmp_path / 'bridge.log'
+    settings = {'interface': 'virtual', 'channel': f'trace_{next(_channels)}'}
+    robot = MockRobot(BusConfig.from_dict(settings)).start()
     node = HardwareBridge(context=ros.context, parameter_overrides=[
         Parameter(k, value=v) for k, v in {
-            'mock': True, 'interface': 'virtual', 'channel': f'trace_{next(_channels)}',
-            'auto_enable': True, 'can_trace_file': str(trace)}.items()])
+            **settings, 'auto_enable': True, 'can_trace_file': str(trace)}.items()])
     ros.add_node(node)
     try:
-        wait_for(lambda: node.master.snapshot().motion_allowed, 5.0, what='drives enabled')
+        wait_for(lambda: node.master.snapshot().motion_allowed, 10.0, what='drives enabled')
         time.sleep(0.3)  # a few control cycles with enabled drives
     finally:
         ros.executor.remove_node(node)
         node.destroy_node()
+        robot.stop()
     read = frames(trace)
     drives = [d.node_id for d in node.config.drives]
     nodes = drives + [e.node_id for e in node.config.encoders]
@@ -107,5 +111,5 @@ def test_the_bridge_refuses_a_trace_it_cannot_write(ros, tmp_path):
     with pytest.raises(ConfigError, match='must end in'):
         HardwareBridge(context=ros.context, parameter_overrides=[
             Parameter(k, value=v) for k, v in {
-                'mock': True, 'interface': 'virtual', 'channel': f'trace_{next(_channels)}',
+                'interface': 'virtual', 'channel': f'trace_{next(_channels)}',
                 'can_trace_file': str(tmp_path / 'trace.pcap')}.items()])

@@ -92,10 +92,13 @@ def check_the_can_trace(trace, summary):
     syncs = counts[0x80, 'tx']
     assert syncs >= summary['wall_time_s'] / 0.01 * 0.5  # SYNC every 10 ms over the run
     drives, encoders = range(1, 20), range(33, 39)
-    # Every drive answers every SYNC with its TPDO, every encoder module every 5th SYNC
-    # (one may be cut off at the end of the trace).
-    assert all(syncs - 1 <= counts[0x180 + i, 'rx'] <= syncs for i in drives)
-    assert all(syncs // 5 - 1 <= counts[0x180 + i, 'rx'] <= syncs // 5 + 1 for i in encoders)
+    # Every drive answers every SYNC with its TPDO, every encoder module every 5th SYNC (a
+    # datagram may be lost on a loaded machine's udp_multicast, none may be invented).
+    assert all(0.95 * syncs <= counts[0x180 + i, 'rx'] <= syncs for i in drives)
+    assert all(0.95 * syncs / 5 - 1 <= counts[0x180 + i, 'rx'] <= syncs / 5 + 1
+               for i in encoders)
+    # udp_multicast hands the bridge its own frames back: traced once, as sent.
+    assert counts[0x80, 'rx'] == 0 and not any(counts[0x200 + i, 'rx'] for i in drives)
     # A control cycle sends one RPDO to each of the 19 drives.
     rpdos = {counts[0x200 + i, 'tx'] for i in drives}
     assert len(rpdos) == 1 and rpdos.pop() >= syncs / 2

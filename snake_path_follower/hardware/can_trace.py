@@ -17,6 +17,7 @@ import threading
 import time
 
 import can
+from snake_path_follower.hardware.can_bus import open_bus
 
 # The formats this package documents; can.Logger knows a few more (.csv, .trc, .mf4, ...).
 TRACE_FORMATS = ('.log', '.asc', '.blf')
@@ -43,6 +44,7 @@ class TracedBus(can.BusABC):
         self.filename = filename
         self._writer = can.Logger(filename)
         self._write_lock = threading.Lock()
+        self._sent_ids = set()
         self.frames = 0
         super().__init__(channel=getattr(bus, 'channel_info', 'traced'))
         self.channel_info = f'traced {getattr(bus, "channel_info", "bus")}'
@@ -55,12 +57,17 @@ class TracedBus(can.BusABC):
 
     def _recv_internal(self, timeout):
         msg = self.bus.recv(timeout)
-        if msg is not None:
+        # udp_multicast hands every frame back to its sender. In CANopen each COB-ID has one
+        # producer, so a frame with an id this bus sent is its own echo: traced once, as sent.
+        if msg is not None and msg.arbitration_id not in self._sent_ids:
             self._trace(msg)
-        return msg, False  # the wrapped bus filtered nothing; BusABC applies our filters
+        # The filters (set_filters) stay on this bus, not the wrapped one, so that the trace
+        # has every frame; BusABC.recv applies them to what goes on to the reader.
+        return msg, False
 
     def send(self, msg, timeout=None):
         """Send through the wrapped bus, then trace the frame as sent now (direction Tx)."""
+        self._sent_ids.add(msg.arbitration_id)  # before sending: its echo may come at once
         self.bus.send(msg, timeout)
         self._trace(can.Message(
             timestamp=time.time(), arbitration_id=msg.arbitration_id,
@@ -78,12 +85,8 @@ class TracedBus(can.BusABC):
             writer.stop()
 
 
-def open_traced_bus(interface, channel, bitrate, filename):
-    """Open a python-can bus as DriveMaster would and trace it into `filename`."""
+def open_traced_bus(config, filename):
+    """Open the bus of a BusConfig as DriveMaster would (can_bus.open_bus), traced."""
     check_trace_file(filename)
-    try:
-        bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
-    except (OSError, can.CanError) as error:
-        raise can.CanInitializationError(
-            f'cannot open {interface} channel {channel!r}: {error}') from error
-    return TracedBus(bus, filename)
+    return TracedBus(open_bus(config.interface, config.channel, config.bitrate,
+                              config.udp_port), filename)
