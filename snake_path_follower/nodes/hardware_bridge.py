@@ -30,6 +30,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import ConfigError
+from snake_path_follower.hardware.can_trace import check_trace_file, open_traced_bus
 from snake_path_follower.hardware.drive_master import DriveMaster
 from snake_path_follower.hardware.eds_check import check_config
 from snake_path_follower.hardware.setpoints import (
@@ -85,7 +86,15 @@ class HardwareBridge(Node):
 
         check_config(self.config)  # the drives' EDS offer what the master needs, or no start
         self.generator = SetpointGenerator(self.config)
-        self.master = DriveMaster(self.config, self.generator,
+        # Optional CAN trace (hardware/can_trace.py): the master then runs on a traced bus.
+        self.declare_parameter('can_trace_file', '', ParameterDescriptor(
+            description='record every CAN frame into this file (.log candump, .asc, .blf); '
+            "'' = no trace", read_only=True))
+        trace = self.get_parameter('can_trace_file').value
+        if trace:
+            check_trace_file(trace, error=ConfigError)
+        self._traced_bus = open_traced_bus(self.config, trace) if trace else None
+        self.master = DriveMaster(self.config, self.generator, bus=self._traced_bus,
                                   logger=_Log(self.get_logger()))
 
         self._state_publisher = self.create_publisher(JointState, 'joint_states', 10)
@@ -301,6 +310,8 @@ class HardwareBridge(Node):
             if self._diagnostics_thread.is_alive():
                 self._diagnostics_thread.join(timeout=2.0)
             self.master.stop()
+            if self._traced_bus is not None:
+                self._traced_bus.shutdown()  # completes the trace file
 
     def destroy_node(self):
         """Disable the drives and stop the CAN side before the node goes."""
