@@ -56,6 +56,8 @@ hardware_bridge:
     step_period: 0.2  # command period assumed until command stamps tell it (s)
     auto_enable: false  # enable the drives at start-up without a service call
     sdo_timeout: 0.3  # SDO response timeout during configuration (s)
+    drive_eds: ''  # EDS file of the drives, checked at start ("": the simulated drive's)
+    encoder_eds: ''  # EDS file of the encoder modules, checked at start ("": simulated)
     closed_loop: false  # correct the joint targets from the joint encoders (integral loop)
     closed_loop_gain: 2.0  # closed loop: integral gain (1/s; time constant = 1/gain)
     closed_loop_max_correction: 0.1  # closed loop: bound of each pitch/yaw correction (rad)

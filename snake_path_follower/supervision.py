@@ -38,6 +38,13 @@ JOINT_STATES_TIMEOUT = 0.5  # s (10 joint_states periods of the bridge)
 SETTLE_TIME = 1.0
 FEED_JOINT = 'feed'
 NOT_RESPONDING = 'robot not responding'
+NOT_FOLLOWING = 'robot does not follow the commands'
+# While moving, the measured feed may lag the commands by this many steps (drive lag, one
+# command period, the encoder sample) before the robot counts as not following.
+FOLLOW_STEPS = 4
+FOLLOW_TIME = 0.5  # s of commanded motion, whichever allows more
+# Only a recent report (s) tells whether the robot follows (a stale one: not responding).
+FRESH = 0.1
 
 
 @dataclass(frozen=True)
@@ -121,11 +128,13 @@ class RobotWatch:
         return self.measured_at is not None and \
             self._clock() - self.measured_at <= self.timeout
 
-    def verdict(self, planned, check_pose=True):
+    def verdict(self, planned, check_pose=True, follow_allowance=None):
         """
         Tell whether the planner may command, for its pose `planned` (Pose).
 
         check_pose: compare the measured with the planned pose (the snake is at rest).
+        follow_allowance: while it moves (check_pose False), how far (m) the measured feed may
+        be from the commanded one before the robot counts as not following (None: no check).
         """
         measured = self._measured_tuple()
         if self.description_problem is None:
@@ -147,6 +156,12 @@ class RobotWatch:
             disagreement = self.disagreement(planned)
             if disagreement:
                 return Verdict(disagreement, ERROR, measured)
+        elif follow_allowance is not None and planned is not None and age <= FRESH and \
+                abs(self.measured.feed - planned.feed) > follow_allowance:
+            return Verdict(f'{NOT_FOLLOWING}: measured feed {self.measured.feed:.4f} m, '
+                           f'commanded {planned.feed:.4f} m (more than {follow_allowance:.4f} '
+                           'm apart); paused until it agrees (drives not enabled? blocked?)',
+                           ERROR, measured)
         return Verdict('', OK, measured)
 
     def disagreement(self, planned, measured=None):

@@ -20,6 +20,7 @@ import os
 import random
 import signal
 import threading
+import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Path
@@ -61,19 +62,23 @@ class Rig:
 
     def __init__(self, ros, tmp_path):
         self.ros = ros
+        # A namespace of its own: the other tests' planners, bridges and latched paths (in
+        # this ROS domain) must not reach this rig's nodes, nor its nodes theirs.
+        self.ns = ns = f'/rig_{uuid.uuid4().hex[:8]}'
         self.journal = str(tmp_path / 'planner_journal.json')
-        self.commands = ros.record(JointState, 'joint_commands', DEEP)
-        self.feed = ros.record(JointState, 'feed_command', DEEP)
-        self.states = ros.record(JointState, 'joint_states', 100)
-        self.diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
-        self.paths = ros.publisher(Path, 'path', LATCHED_PATH)
+        self.commands = ros.record(JointState, f'{ns}/joint_commands', DEEP)
+        self.feed = ros.record(JointState, f'{ns}/feed_command', DEEP)
+        self.states = ros.record(JointState, f'{ns}/joint_states', 100)
+        self.diagnostics = ros.record(DiagnosticArray, f'{ns}/diagnostics', DEEP)
+        self.paths = ros.publisher(Path, f'{ns}/path', LATCHED_PATH)
         self.robot = installed_config('robot.yaml')
         self.files = [self.robot, installed_config('mock.yaml')]
         self.bus = private_bus()  # a udp_multicast CAN bus of this rig's own
 
     def simulated_robot(self, **parameters):
         """Start mock_robot (the drives and encoders) on the rig's bus; it keeps its pose."""
-        robot = NodeProcess('mock_robot', self.files, {**self.bus, **parameters})
+        robot = NodeProcess('mock_robot', self.files, {**self.bus, **parameters},
+                            args=self.remap)
         try:
             robot.wait_for_output('simulating', DEADLINE)
         except RuntimeError:
@@ -82,11 +87,18 @@ class Rig:
         return robot
 
     def bridge(self, **parameters):
-        return NodeProcess('hardware_bridge', self.files, {**self.bus, **parameters})
+        # In a namespace the YAML's `hardware_bridge:` section (mock.yaml's auto_enable) does
+        # not apply: params files name nodes by their full name.
+        return NodeProcess('hardware_bridge', self.files,
+                           {**self.bus, 'auto_enable': True, **parameters}, args=self.remap)
 
     def planner(self, **parameters):
         return NodeProcess('planner', [self.robot], {
-            'step_period': STEP, 'journal_path': self.journal, **parameters})
+            'step_period': STEP, 'journal_path': self.journal, **parameters}, args=self.remap)
+
+    @property
+    def remap(self):
+        return ['--ros-args', '-r', f'__ns:={self.ns}']
 
     def wait_state(self, wanted, process):
         wait_for(lambda: state(self.diagnostics) == wanted, DEADLINE,
@@ -96,7 +108,7 @@ class Rig:
         return self.states.last().position[-1]
 
     def call(self, name):
-        return self.ros.call(Trigger, f'planner/{name}', timeout=10.0)
+        return self.ros.call(Trigger, f'{self.ns}/planner/{name}', timeout=10.0)
 
 
 def silence(rig):
@@ -144,9 +156,9 @@ class FakeRobot:
         self.ros, self.rig = ros, rig
         self.reporting = threading.Event()
         self.reporting.set()
-        description = ros.publisher(String, 'robot_description', LATCHED_DESCRIPTION)
+        description = ros.publisher(String, f'{rig.ns}/robot_description', LATCHED_DESCRIPTION)
         description.publish(String(data=RobotDescription.from_values({}).to_json()))
-        self._publisher = ros.publisher(JointState, 'joint_states')
+        self._publisher = ros.publisher(JointState, f'{rig.ns}/joint_states')
         self._timer = ros.node.create_timer(0.05, self._report)
 
     def _report(self):
@@ -248,7 +260,8 @@ def test_a_new_robot_at_home_under_a_body_out_is_reported_and_nothing_moves(ros,
             wait_for(lambda: 'measured pose does not agree' in planner_status(
                 rig.diagnostics)[1].get('robot', ''), DEADLINE, what='disagreement reported')
             level, values = planner_status(rig.diagnostics)
-            assert level == DiagnosticStatus.ERROR and values['message'] == 'paused'
+            assert level == DiagnosticStatus.ERROR and values['message'] == 'paused', \
+                planner.output()[-4000:]
             assert f'planner {held_feed:.4f} m' in values['robot']
             assert values['measured_pose'].startswith('feed 0.0000 m')
             count, start = len(rig.feed), len(rig.states)

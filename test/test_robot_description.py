@@ -149,15 +149,18 @@ def joint_names(n):
 
 def test_one_yaml_change_reaches_both_nodes_and_the_simulated_robot(ros, tmp_path):
     overlay, limits = seventh_section_overlay(str(tmp_path))
-    states = ros.record(JointState, 'joint_states')
-    descriptions = ros.record(String, 'robot_description', LATCHED_DESCRIPTION)
-    commands = ros.publisher(JointState, 'joint_commands')
+    ns = f'/seven_{os.getpid()}'  # away from the other tests' nodes in this ROS domain
+    remap = ['--ros-args', '-r', f'__ns:={ns}']
+    states = ros.record(JointState, f'{ns}/joint_states')
+    descriptions = ros.record(String, f'{ns}/robot_description', LATCHED_DESCRIPTION)
+    commands = ros.publisher(JointState, f'{ns}/joint_commands')
     robot, mock = installed_config('robot.yaml'), installed_config('mock.yaml')
     bus = private_bus()
-    with NodeProcess('mock_robot', [robot, mock, overlay], bus) as simulation, \
-            NodeProcess('hardware_bridge', [robot, mock, overlay], bus) as bridge, \
+    with NodeProcess('mock_robot', [robot, mock, overlay], bus, args=remap) as simulation, \
+            NodeProcess('hardware_bridge', [robot, mock, overlay], {
+                **bus, 'auto_enable': True}, args=remap) as bridge, \
             NodeProcess('planner', [robot, overlay], {
-                'journal_path': str(tmp_path / 'journal.json')}) as planner:
+                'journal_path': str(tmp_path / 'journal.json')}, args=remap) as planner:
         simulation.wait_for_output('simulating', DEADLINE)
         # The simulated robot got the seventh section: 21 cable drives + the feed, 7 encoders.
         assert 'simulating 22 drives and 7 encoder modules' in simulation.output()

@@ -201,3 +201,15 @@ def test_a_held_motion_rewinds_to_a_robot_that_stopped_behind():
     assert session.step().feed == pytest.approx(0.1073)
     assert not PlannerSession(PlannerConfig()).rewind(record, follower, path, arrangement,
                                                       pose)[0]  # idle: nothing to rewind
+
+
+def test_a_robot_that_does_not_follow_a_motion_stops_it():
+    # While moving only the feed's lag is judged: within a few steps it is the drives' lag.
+    watch = RobotWatch(RobotDescription.from_values({}), clock=Clock())
+    watch.on_description(watch.description.to_json())
+    watch.on_joint_states(NAMES, [0.0] * 13)
+    commanded = Pose(np.zeros(6), np.zeros(6), 0.015)
+    assert watch.verdict(commanded, check_pose=False, follow_allowance=0.022).reason == ''
+    far = Pose(np.zeros(6), np.zeros(6), 0.03)
+    verdict = watch.verdict(far, check_pose=False, follow_allowance=0.022)
+    assert verdict.level == ERROR and verdict.reason.startswith('robot does not follow')

@@ -81,7 +81,7 @@ class RobotLink:
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
         self._rewind_tried = None
-        self._last_seen_feed = None  # the measured feed when the robot stopped reporting
+        self._last_seen_feed = None  # the measured feed when the robot was last well
         if not self.enabled:
             return
         # Before any callback can start a motion: nothing moves until the robot is known.
@@ -275,12 +275,16 @@ class RobotLink:
             self._try_restore()
             status = self._session.status()
         planned = Pose(status['pitch'], status['yaw'], status['feed'])
-        verdict = self.watch.verdict(planned, check_pose=at_rest)
+        config = self._session.config
+        allowance = self.watch.feed_tolerance + config.feed_step * max(
+            supervision.FOLLOW_STEPS, supervision.FOLLOW_TIME / config.step_period)
+        verdict = self.watch.verdict(planned, check_pose=at_rest, follow_allowance=allowance)
         if (at_rest and verdict.level == supervision.ERROR and status['held']
                 and self.watch.fresh() and self._rewind()):
             status = self._session.status()
             planned = Pose(status['pitch'], status['yaw'], status['feed'])
-            verdict = self.watch.verdict(planned, check_pose=at_rest)
+            verdict = self.watch.verdict(planned, check_pose=at_rest,
+                                         follow_allowance=allowance)
         self._apply(verdict)
         if self._pending is None:
             self._hand_deferred()
@@ -288,10 +292,12 @@ class RobotLink:
 
     def _apply(self, verdict):
         previous = self.verdict
-        if verdict.reason.startswith(supervision.NOT_RESPONDING) and not \
-                previous.reason.startswith(supervision.NOT_RESPONDING):
-            self._last_seen_feed = (self.watch.measured.feed if self.watch.measured is not None
-                                    else None)
+        if not verdict.reason:
+            self._rewind_tried = None  # all well again: a later stop may rewind once more
+        if not verdict.reason and self.watch.measured is not None:
+            # Where the robot was last seen while all was well (not a robot seen since, in
+            # a disagreement or between two silences: a rewind goes no farther back).
+            self._last_seen_feed = self.watch.measured.feed
         self.verdict = verdict
         self._session.interlock(verdict.reason)
         if verdict.reason == previous.reason:
