@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from snake_path_follower.core import (Arrangement, bending_angles, forward_kinematics,
-                                      inverse_kinematics, PathError, PathFollower, scenarios,
-                                      SnakeModel, TargetPath)
+                                      hard_paths, inverse_kinematics, PathError, PathFollower,
+                                      scenarios, SnakeModel, TargetPath)
 
 LIMIT = math.radians(30.0)
 STEP = 0.005
@@ -314,6 +314,9 @@ def test_any_path_any_manipulator_stays_within_limits(model, curve, interpolatio
         np.testing.assert_allclose(np.linalg.norm(np.diff(a.points, axis=0), axis=1),
                                    model.link_lengths, atol=1e-9)
         assert abs(a.points[0, 1]) == 0.0 and abs(a.points[0, 2]) == 0.0
+        # Converged means on the path: never claimed for a body off it.
+        assert a.converged == (a.limits_met and a.tip_deviation <= limited.tip_tolerance
+                               and a.body_deviation <= limited.body_tolerance)
         if interpolation == 'triangle':
             # The plain method puts every joint point on the target polyline.
             assert max(working.distance_to(p) for p in b.points) < 1e-9
@@ -341,3 +344,69 @@ def test_vertices_examined_per_step_stay_flat_from_200_to_20000_points(interpola
             steps += 1
         visits.append(follower.visits / steps)
     assert visits[1] < 1.5 * visits[0]
+
+
+# ---------------------------------------------------------------- honest flags
+
+def test_converged_is_never_claimed_off_the_path():
+    # Entered at t = 0 the conic helix needs 53 deg: the later passes run on the joint points
+    # themselves and meet the limits with the body far from the path.
+    follower = PathFollower(paper_model(), hard_paths.conic_helix_t0().resample(STEP))
+    arrangements = [follower.step(STEP) for _ in range(80)]
+    off = [a for a in arrangements if a.body_deviation > follower.body_tolerance]
+    assert off, 'the helix from t = 0 must take the body off the path'
+    assert not any(a.converged for a in off)
+    assert any(a.limits_met for a in off)  # what `converged` used to say
+    assert all(a.converged for a in arrangements[:5])
+
+
+@pytest.mark.parametrize('make', [hard_paths.reversing, hard_paths.heading_back,
+                                  hard_paths.u_turn])
+def test_end_of_path_only_with_the_tip_on_the_end(make):
+    target = make().resample(STEP)
+    follower = PathFollower(paper_model(), target)
+    for _ in range(400):
+        a = follower.step(STEP)
+        if follower.done:
+            break
+    assert follower.done
+    end_distance = np.linalg.norm(a.points[-1] - target.points[-1])
+    if follower.stop_reason == 'end of path':
+        assert end_distance <= follower.tip_tolerance
+    else:
+        assert end_distance > follower.tip_tolerance
+        assert follower.stop_reason in ('off the path', 'feed stroke')
+    assert follower.stop_reason != 'end of path'
+
+
+def test_tolerances_decide_what_counts_as_on_the_path(s_bend):
+    # The S-bend with limits puts the body 33.5 mm off the path: converged within 50 mm,
+    # not within 10 mm, with the same geometry.
+    _, target = s_bend
+    loose = PathFollower(paper_model(), target)
+    tight = PathFollower(paper_model(), target, body_tolerance=0.01)
+    flags = []
+    while not loose.done:
+        a, b = loose.step(STEP), tight.step(STEP)
+        np.testing.assert_array_equal(a.points, b.points)
+        flags.append((a.converged, b.converged, a.body_deviation))
+    assert all(f[0] for f in flags)
+    assert not all(f[1] for f in flags)
+    assert all(f[1] == (f[2] <= 0.01) for f in flags)
+    with pytest.raises(ValueError, match='body_tolerance'):
+        PathFollower(paper_model(), target, body_tolerance=0.0)
+
+
+def test_stepped_evaluates_a_step_without_moving(s_bend):
+    _, target = s_bend
+    follower = PathFollower(paper_model(), target)
+    for _ in range(50):
+        follower.step(STEP)
+    before = follower.arrangement
+    trial, fork = follower.stepped(STEP)
+    assert follower.arrangement is before
+    np.testing.assert_array_equal(fork.arrangement.points, trial.points)
+    np.testing.assert_allclose(follower.step(STEP).points, trial.points, atol=1e-12)
+    tip, body = follower.deviation(trial.points)
+    assert tip == pytest.approx(trial.tip_deviation, abs=1e-9)
+    assert body == pytest.approx(trial.body_deviation, abs=1e-9)

@@ -32,8 +32,12 @@ What the paper leaves open, and how it is handled here:
       costs only the arrangement).
     * The tip stops at the end of the path or when the base reaches its feed stroke
       (whichever comes first); at the end, the last increment is shortened so that the tip
-      lands on the path's end. Retracting (negative increments) retraces the path and stops
-      at the entry point, the straight body with its tip at the origin.
+      lands on the path's end ('end of path' only when the tip is then on the end; 'off the
+      path' when its nearest path point is beyond the end but the tip is not near it).
+    * `converged` means on the path: the passes met the limits (`limits_met`) and the tip
+      and body are within `tip_tolerance` / `body_tolerance` of the reference.
+    * Retracting (negative increments) retraces the path and stops at the entry point, the
+      straight body with its tip at the origin.
 """
 
 from bisect import bisect_right
@@ -61,6 +65,10 @@ SAMPLES_PER_LINK = 16
 ARC_RATIO = 1.5
 # The tip lands on the path's end to this arc length (m).
 END_TOLERANCE = 1e-10
+# How far (m) the tip and any body point may be from the path for an arrangement to count as
+# on it (`converged`): the planner's corridor defaults (nodes/planner_session.py).
+DEFAULT_TIP_TOLERANCE = 0.005
+DEFAULT_BODY_TOLERANCE = 0.05
 _END_SEARCH_STEPS = 60
 # Segments the search examines to predict a crossing (secant steps) before it walks.
 _PREDICTIONS = 3
@@ -80,12 +88,19 @@ class Arrangement:
         yaw: (n,) yaw of every universal joint.
         bending: (n,) bending angle of every joint (joint 1 against the feed axis).
         iterations: passes over the chain this step took (1 without any repositioning).
-        converged: every joint within its limit by the paper's method (False: the fallback
-            had to clamp the body onto the limits; the deviations say how far off it is).
+        converged: the arrangement is the method's answer AND on the path: the passes met
+            every joint limit (`limits_met`), the tip is within the follower's
+            `tip_tolerance` of the reference path and every body point within its
+            `body_tolerance`. An arrangement off the path is never called converged.
         tip_deviation: distance of the tip from the reference path, m.
         body_deviation: largest distance of any body point (sampled along the links) from
             the reference path, m.
         tip_arc_length: arc length of the tip along the path from its start, m.
+        limits_met: the repositioning passes brought every joint within its limit (the
+            paper's stopping rule; False: the bounded fallback clamped the body onto the
+            limits). On a path too tight to follow this can be True with the body far off
+            the path (the later passes run on the joint points themselves): `converged`
+            is the flag that says "on the path".
     """
 
     base_displacement: float
@@ -98,9 +113,10 @@ class Arrangement:
     tip_deviation: float
     body_deviation: float
     tip_arc_length: float
+    limits_met: bool = True
 
 
-_DEFERRED = ('tip_deviation', 'body_deviation')
+_DEFERRED = ('tip_deviation', 'body_deviation', 'converged')
 
 
 class _MeasuredOnRead(Arrangement):
@@ -109,19 +125,24 @@ class _MeasuredOnRead(Arrangement):
 
     Measuring the body against a dense reference costs more than computing the arrangement,
     and many callers (a benchmark, a trial step) never read it. The values are the same as if
-    measured eagerly; copying or pickling gives a plain Arrangement.
+    measured eagerly; copying or pickling gives a plain Arrangement. `converged` depends on
+    the deviations, so it is worked out with them.
     """
 
     def __getattr__(self, name):
-        """Measure the deviations on first access."""
+        """Measure the deviations (and so `converged`) on first access."""
         if name in _DEFERRED:
             measure = self.__dict__.get('_measure')
             if measure is not None:
-                tip, body = measure(self.points, self.__dict__['_hints'])
+                hints, (tip_tolerance, body_tolerance) = self.__dict__['_hints']
+                tip, body = measure(self.points, hints)
+                converged = (self.__dict__['limits_met'] and tip <= tip_tolerance
+                             and body <= body_tolerance)
                 object.__setattr__(self, 'tip_deviation', tip)
                 object.__setattr__(self, 'body_deviation', body)
+                object.__setattr__(self, 'converged', converged)
                 del self.__dict__['_measure']
-                return tip if name == 'tip_deviation' else body
+                return self.__dict__[name]
         raise AttributeError(name)
 
     def __reduce__(self):
@@ -531,11 +552,15 @@ class PathFollower:
         max_iterations: most passes over the chain per step.
         reference: the path the deviations are measured against (default: `path`), e.g. a
             dense ideal curve; it must start at the origin as `path` does.
+        tip_tolerance, body_tolerance: how far (m) the tip and any body point may be from
+            the reference for an arrangement to count as on the path (`converged`, and
+            'end of path' only with the tip within tip_tolerance of the path's end).
     """
 
     def __init__(self, model, path, *, interpolation='triangle', use_joint_limits=True,
                  tolerance=math.radians(0.01), max_iterations=DEFAULT_MAX_ITERATIONS,
-                 reference=None):
+                 reference=None, tip_tolerance=DEFAULT_TIP_TOLERANCE,
+                 body_tolerance=DEFAULT_BODY_TOLERANCE):
         """Set up the working path and put the straight body at the start."""
         if not isinstance(model, SnakeModel):
             raise TypeError('model must be a SnakeModel')
@@ -547,6 +572,12 @@ class PathFollower:
             raise ValueError(f'tolerance must be in (0, smallest joint limit), got {tolerance}')
         if int(max_iterations) < 1:
             raise ValueError('max_iterations must be at least 1')
+        for name, value in (('tip_tolerance', tip_tolerance),
+                            ('body_tolerance', body_tolerance)):
+            if not (math.isfinite(float(value)) and float(value) > 0.0):
+                raise ValueError(f'{name} must be a positive number of metres, got {value}')
+        self.tip_tolerance = float(tip_tolerance)
+        self.body_tolerance = float(body_tolerance)
         self.model = model
         self.interpolation = interpolation
         self.use_joint_limits = bool(use_joint_limits)
@@ -596,6 +627,7 @@ class PathFollower:
         self._origin = behind
         self._origin_arc = self._arc[behind]
         self._end_arc = self._arc[behind + len(path) - 1]
+        self._end_point = tuple(float(v) for v in path.points[-1])
         self._axis_start = float(work[0, 0])
         self._axis_spacing = spacing
         # Strides of at most 1/8 link: far below any feature the links could follow.
@@ -654,7 +686,7 @@ class PathFollower:
         self._state = _Solution(state.d, state.points, state.iterations, state.converged,
                                 tip_arc + self._origin_arc,
                                 [s + self._origin_arc for s in relative], state.own)
-        if self.stop_reason == 'end of path':
+        if self.stop_reason in ('end of path', 'off the path'):
             self.done = False
             self.stop_reason = ''
         self.arrangement = self._arrangement(self._state)
@@ -668,7 +700,9 @@ class PathFollower:
         The base stays within [0, feed stroke]; the tip stops at the end of the path, where
         the increment is shortened so that the tip lands on it. `done` and `stop_reason` say
         when a step was cut short ('end of path', 'feed stroke' or 'entry point'); a step in
-        the other direction clears them.
+        the other direction clears them. 'off the path': the tip's nearest path point is
+        beyond the end but the tip is not within `tip_tolerance` of the end (the body could
+        not follow a path that turns back); never reported as the end of the path.
         """
         increment = float(feed_increment)
         if not math.isfinite(increment):
@@ -682,13 +716,44 @@ class PathFollower:
             target, reason = 0.0, 'entry point'
         solution = self._solve(target, start)
         if increment > 0.0 and solution.tip_arc > self._end_arc + END_TOLERANCE:
-            solution = self._land_at_end(start, solution)
-            reason = 'end of path'
+            # The tip's arc length is that of its nearest path point: a body far off the
+            # path (a path that turns back on itself) can be "beyond the end" without the
+            # tip being anywhere near it. Only a tip on the end is the end of the path; a
+            # tip far from it is not landed (the search would cost dozens of solutions).
+            reason = 'off the path'
+            near = self.tip_tolerance + 2.0 * increment
+            if math.dist(solution.points[-1], self._end_point) <= near:
+                solution = self._land_at_end(start, solution)
+                if math.dist(solution.points[-1], self._end_point) <= self.tip_tolerance:
+                    reason = 'end of path'
         self._state = solution
         self.done = bool(reason)
         self.stop_reason = reason
         self.arrangement = self._arrangement(solution)
         return self.arrangement
+
+    def stepped(self, feed_increment):
+        """
+        Return (arrangement, follower): one step computed on a copy; this one does not move.
+
+        The planner evaluates every step this way, checks it, and adopts the copy only if the
+        step is safe to command (O(1) copy, the same work as `step`).
+        """
+        trial = self.copy()
+        return trial.step(feed_increment), trial
+
+    def deviation(self, points):
+        """
+        Return the (tip, body) distances (m) of joint points ((n+1) x 3) from the reference.
+
+        For a candidate body near the current arrangement (e.g. the joint angles as commanded
+        after a clamp, by forward kinematics): the search starts at the current arrangement's
+        arc lengths. The distances are to actual path points, so they are never below the
+        true distance from the path (a search that misses the nearest point overestimates).
+        """
+        state = self._state
+        hints = (state.arcs, state.tip_arc, self._origin_arc, self._reference_offset)
+        return self._measure(np.asarray(points, dtype=float), hints)
 
     def arrangement_at(self, base_displacement):
         """
@@ -967,7 +1032,8 @@ class PathFollower:
         pitch, yaw, bending = chain_angles(points)
         # The measuring hints (arc lengths along the reference) are worked out when measured;
         # the offsets between the two paths are taken now (replace_path changes them).
-        hints = (solution.arcs, solution.tip_arc, self._origin_arc, self._reference_offset)
+        hints = ((solution.arcs, solution.tip_arc, self._origin_arc, self._reference_offset),
+                 (self.tip_tolerance, self.body_tolerance))
         return _deferred_arrangement(
             self._measure, hints,
             base_displacement=solution.d,
@@ -976,7 +1042,7 @@ class PathFollower:
             yaw=np.array(yaw),
             bending=np.array(bending),
             iterations=solution.iterations,
-            converged=solution.converged,
+            limits_met=solution.converged,
             tip_arc_length=solution.tip_arc - self._origin_arc)
 
     def _measure(self, points, hints):
