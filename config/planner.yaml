@@ -26,3 +26,13 @@ planner:
     frame_id: snake_base
     # Largest distance from the tip to a new path for it to be joined.
     path_tolerance: 0.01
+    # Safety (every command is checked before it is sent; a step that fails is not commanded,
+    # the planner stops in state `blocked` with ERROR on diagnostics). Continuity: no joint
+    # angle faster than max_joint_speed, no body point faster than max_body_point_speed
+    # (per command: x step_period). The paper's paths need 0.18 rad/s and 0.037 m/s at 0.2 s.
+    max_joint_speed: 1.0
+    max_body_point_speed: 0.2
+    # Corridor about the path: tip and every body point within these distances (the paper's
+    # paths: tip 0.01 mm, body 34 mm).
+    max_tip_deviation: 0.005
+    max_body_deviation: 0.05

@@ -24,6 +24,9 @@ from visualization_msgs.msg import MarkerArray
 
 LIMIT = math.radians(30.0)
 STEP_PERIOD = 0.01
+# The default speed bounds are for the paper's 0.2 s steps; these tests step 20 times faster,
+# so the same bounds per step are 20 times the speed.
+FAST = {'max_joint_speed': 20.0, 'max_body_point_speed': 4.0}
 DEADLINE = 20.0
 DEEP = 1000  # keep every command even when the test's executor falls behind
 
@@ -54,6 +57,8 @@ class Rig:
 
     def __init__(self, ros, **parameters):
         parameters.setdefault('step_period', STEP_PERIOD)
+        for name, value in FAST.items():
+            parameters.setdefault(name, value)
         self.ros = ros
         self.ns = ns = f'/rig_{uuid.uuid4().hex[:8]}'
         self.node = ros.add_node(Planner(
@@ -285,18 +290,36 @@ def test_a_path_that_cannot_be_joined_leaves_the_motion_going(ros):
     np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
 
 
-def test_too_tight_path_followed_within_limits_with_the_shortfall_reported(ros):
+def test_too_tight_path_stops_blocked_with_the_reason_and_holds(ros):
     rig = Rig(ros)
     angle = np.linspace(0.0, math.pi, 120)
     radius = 0.08  # far tighter than 30 deg per 185 mm link allows
     rig.publish(np.column_stack([radius * np.sin(angle), radius * (1 - np.cos(angle)),
                                  np.zeros_like(angle)]))
-    status = rig.wait_state('done')
+    status = rig.wait_state('blocked')
+    assert status['level'] == DiagnosticStatus.ERROR
+    assert status['blocked_bound'] in ('max_tip_deviation', 'max_body_deviation',
+                                       'max_joint_speed', 'max_body_point_speed')
+    assert 'at arc length' in status['blocked_reason']
+    assert status['blocked_bound'] in status['blocked_reason']
+    assert float(status['blocked_arc_length_m']) < radius * math.pi
+    assert float(status['max_tip_deviation_m']) <= 0.005
+    assert float(status['max_body_deviation_m']) <= 0.05
+    # Holding: commands keep coming, all the same, velocity 0.
+    held = len(rig.joints)
+    wait_for(lambda: len(rig.joints) > held + 5, DEADLINE, what='hold commands')
+    positions, velocities, feed, _ = rig.commands()
+    np.testing.assert_array_equal(positions[held:], np.broadcast_to(positions[held - 1],
+                                                                    positions[held:].shape))
+    assert np.all(velocities[held:] == 0.0)
     assert_within_limits(rig)
-    # The shortfall is reported: steps that had to leave the path, and by how much.
-    assert int(status['unconverged_steps']) > 0 and status['converged'] == 'false'
-    assert float(status['max_tip_deviation_m']) > 0.05
-    assert status['level'] == DiagnosticStatus.WARN
+    assert joint_steps(positions) <= FAST['max_joint_speed'] * STEP_PERIOD + 1e-9
+    assert int(rig.status()['blocks']) == 1
+    # From blocked: retract goes home.
+    assert rig.call('retract').success
+    status = rig.wait_state('idle')
+    assert rig.feed.last().position[0] == pytest.approx(0.0, abs=1e-9)
+    assert 'blocked_reason' not in status
 
 
 def test_path_longer_than_the_reach_stops_at_the_feed_stroke(ros):
@@ -364,12 +387,21 @@ def test_parameters_refused_with_a_reason(ros):
     assert node.describe_parameter('joint_limit').floating_point_range[0].to_value == \
         pytest.approx(math.pi / 2)
     assert node.describe_parameter('link_lengths').type == ParameterType.PARAMETER_DOUBLE_ARRAY
-    # Geometry cannot change while moving; the step period can.
+    # Geometry and frame cannot change while the body is out, the timing not while it moves.
     rig.publish(s_bend_points())
     rig.wait_state('following')
-    result = node.set_parameters([Parameter('joint_limit', value=0.4)])[0]
-    assert not result.successful and 'cannot change while' in result.reason
-    assert node.set_parameters([Parameter('step_period', value=0.005)])[0].successful
+    for parameter in (Parameter('joint_limit', value=0.4), Parameter('frame_id', value='map'),
+                      Parameter('max_body_deviation', value=0.2)):
+        result = node.set_parameters([parameter])[0]
+        assert not result.successful and 'cannot change while' in result.reason
+    result = node.set_parameters([Parameter('step_period', value=0.005)])[0]
+    assert not result.successful and 'while the body is moving' in result.reason
+    assert rig.call('pause').success
+    rig.wait_state('paused')
+    assert node.set_parameters([Parameter('step_period', value=0.005),
+                                Parameter('max_joint_speed', value=40.0),
+                                Parameter('max_body_point_speed', value=8.0)])[0].successful
+    assert rig.call('resume').success
     rig.wait_state('done')
     assert rig.call('retract').success
     rig.wait_state('idle')
@@ -410,7 +442,9 @@ def test_the_same_path_sent_again_and_again_changes_nothing(ros):
 
 
 def test_without_the_method_s_limits_the_commands_are_still_clamped(ros):
-    rig = Rig(ros, use_joint_limits=False)
+    # A corridor wide enough for the clamped plain method's drift (with the default one it is
+    # stopped: test_planner_safety.py).
+    rig = Rig(ros, use_joint_limits=False, max_tip_deviation=1.0, max_body_deviation=1.0)
     rig.publish(s_bend_points())
     status = rig.wait_state('done')
     assert_within_limits(rig)

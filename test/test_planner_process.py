@@ -9,8 +9,9 @@ from nav_msgs.msg import Path
 import numpy as np
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, wait_for
 from sensor_msgs.msg import JointState
+from snake_path_follower.core import hard_paths
 from std_srvs.srv import Trigger
-from test_planner_node import bending, offline_run, path_msg, s_bend_points
+from test_planner_node import bending, FAST, offline_run, path_msg, s_bend_points
 import yaml
 
 DEADLINE = 30.0
@@ -35,7 +36,8 @@ def test_installed_config_holds_every_parameter_with_the_paper_defaults():
     assert parameters['joint_limit'] == math.radians(30.0)
     assert parameters['frame_id'] == 'snake_base'
     assert {'iteration_tolerance', 'interpolation', 'use_joint_limits', 'sampling_interval',
-            'feed_step', 'feed_stroke', 'path_tolerance'} <= set(parameters)
+            'feed_step', 'feed_stroke', 'path_tolerance', 'max_joint_speed',
+            'max_body_point_speed', 'max_tip_deviation', 'max_body_deviation'} <= set(parameters)
 
 
 def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
@@ -44,7 +46,7 @@ def test_follows_the_s_bend_from_the_installed_config_and_retracts(ros):
     diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
     paths = ros.publisher(Path, 'path', LATCHED_PATH)
     with NodeProcess('planner', params_files=[installed_config('planner.yaml')],
-                     parameters={'step_period': 0.01}) as planner:
+                     parameters={'step_period': 0.01, **FAST}) as planner:
         wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
                  what='planner up and idle')
         assert 'step 5.00 mm every 0.010 s' in planner.output()
@@ -95,3 +97,36 @@ def test_invalid_parameters_file_stops_at_start_with_the_reason():
             assert 'link_lengths' in planner.output()
     finally:
         os.unlink(stream.name)
+
+
+def test_a_u_turn_stops_blocked_logged_once_with_error_and_no_jump(ros):
+    joints = ros.record(JointState, 'joint_commands', DEEP)
+    diagnostics = ros.record(DiagnosticArray, 'diagnostics', DEEP)
+    paths = ros.publisher(Path, 'path', LATCHED_PATH)
+    u_turn = hard_paths.u_turn().resample(0.005).points
+    with NodeProcess('planner', params_files=[installed_config('planner.yaml')],
+                     parameters={'step_period': 0.01, **FAST}) as planner:
+        wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
+                 what='planner up and idle')
+        paths.publish(path_msg(u_turn))
+        wait_for(lambda: planner_status(diagnostics).get('message') == 'blocked', DEADLINE,
+                 what='blocked at the U-turn')
+        status = planner_status(diagnostics)
+        # Held: commands keep coming while it is blocked.
+        count = int(status['commands'])
+        wait_for(lambda: len(joints) >= count + 20, DEADLINE, what='hold commands')
+        assert 0.25 < float(status['blocked_arc_length_m']) < 0.3 + math.pi * 0.01
+        assert status['blocked_bound'] in status['blocked_reason']
+        positions = np.array([m.position for m in joints.messages])
+        assert np.all(bending(positions) <= math.radians(30.0) + 1e-9)
+        assert np.max(np.abs(np.diff(positions, axis=0))) <= FAST['max_joint_speed'] * 0.01
+        assert np.all(positions[-10:] == positions[-1])
+        # One stop, one ERROR line in the log (however many hold steps follow).
+        wait_for(lambda: 'blocked while following' in planner.output(), DEADLINE,
+                 what='the ERROR in the log')
+        assert planner.output().count('blocked while following') == 1
+        assert '[ERROR]' in planner.output()
+        assert ros.call(Trigger, 'planner/retract').success
+        wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
+                 what='retracted from blocked')
+        assert planner.alive()

@@ -74,13 +74,22 @@ def test_states_through_a_whole_motion():
     assert session.reset()[0] and session.status()['stats'].steps == 0
 
 
-def test_geometry_changes_only_while_idle():
+def test_geometry_changes_only_while_idle_timing_only_while_still():
     session = PlannerSession(PlannerConfig())
     session.submit_path(line(0.2))
-    reason = session.reconfigure(session.config.updated({'joint_limit': 0.3}))
-    assert 'joint_limit cannot change while' in reason
+    for name, value in (('joint_limit', 0.3), ('frame_id', 'map'), ('max_tip_deviation', 0.1),
+                        ('max_body_deviation', 0.2)):
+        reason = session.reconfigure(session.config.updated({name: value}))
+        assert f'{name} cannot change while the body is out' in reason
+    reason = session.reconfigure(session.config.updated({'step_period': 0.05}))
+    assert 'step_period cannot change while the body is moving' in reason
+    assert session.config.step_period == 0.2
+    # Still (paused): the timing may change, and the speeds at any time.
+    assert session.pause()[0]
     assert session.reconfigure(session.config.updated({'step_period': 0.05})) == ''
     assert session.config.step_period == 0.05
+    assert session.resume()[0]
+    assert session.reconfigure(session.config.updated({'max_joint_speed': 2.0})) == ''
 
 
 def test_a_join_overtaken_by_steps_is_redone():

@@ -755,6 +755,19 @@ class PathFollower:
         hints = (state.arcs, state.tip_arc, self._origin_arc, self._reference_offset)
         return self._measure(np.asarray(points, dtype=float), hints)
 
+    def unlimited_bending(self, base_displacement):
+        """
+        Return the bending (n,) rad the plain method needs with the base at that displacement.
+
+        Every joint point on the path, no limits: what it takes to stay on the path there
+        (for reports on a path too tight to follow). None where the path has no point at a
+        link's length from the joint before (it coils tighter than a link).
+        """
+        fork = self.copy()
+        fork.use_joint_limits = False
+        arrangement = fork.arrangement_at(base_displacement)
+        return np.asarray(arrangement.bending) if arrangement.limits_met else None
+
     def arrangement_at(self, base_displacement):
         """
         Return the arrangement for the base at `base_displacement` without moving there.

@@ -11,7 +11,8 @@ Publishes, one of each per step while a motion is on (following, paused: hold, r
     feed_command      sensor_msgs/JointState `feed` (m, m/s)
 and
     diagnostics       diagnostic_msgs/DiagnosticArray, status `<node name>: planner`, message =
-                      state (idle / following / paused / done / retracting / error); on every
+                      state (idle / following / paused / done / retracting / blocked /
+                      error); blocked: ERROR with where and why (blocked_*); on every
                       change, every 0.1 s at most while moving, every 1 s otherwise
     ~/markers         visualization_msgs/MarkerArray: path, body, joints
 Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
@@ -39,7 +40,7 @@ from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
     FEED_JOINT, interleave, joint_names, joint_state, path_message_points, PathMessageError)
 from snake_path_follower.nodes.planner_session import (
-    ConfigError, ERROR, PlannerConfig, PlannerSession)
+    BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
 from snake_path_follower.nodes.qos import LATCHED_PATH
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import Trigger
@@ -100,6 +101,23 @@ PARAMETERS = {
     'path_tolerance': (DEFAULTS.path_tolerance, ParameterDescriptor(
         description='largest distance (m) from the tip to a new path for it to be joined',
         floating_point_range=_range(1e-6, 1.0))),
+    'max_joint_speed': (DEFAULTS.max_joint_speed, ParameterDescriptor(
+        description='largest speed of any joint angle (rad/s): no two consecutive commands '
+                    'differ by more than this x step_period; a step that would is not '
+                    'commanded (blocked)',
+        floating_point_range=_range(1e-6, 100.0))),
+    'max_body_point_speed': (DEFAULTS.max_body_point_speed, ParameterDescriptor(
+        description='largest speed of any body point (m/s), as max_joint_speed',
+        floating_point_range=_range(1e-6, 100.0))),
+    'max_tip_deviation': (DEFAULTS.max_tip_deviation, ParameterDescriptor(
+        description='corridor: largest distance of the tip from the path (m); a step beyond '
+                    'it is not commanded (blocked)',
+        floating_point_range=_range(1e-6, 10.0),
+        additional_constraints='not while the body is out')),
+    'max_body_deviation': (DEFAULTS.max_body_deviation, ParameterDescriptor(
+        description='corridor: largest distance of any body point from the path (m)',
+        floating_point_range=_range(1e-6, 10.0),
+        additional_constraints='not while the body is out')),
 }
 
 
@@ -142,6 +160,7 @@ class Planner(Node):
         self._marker_version = None
         self._diagnostics_sent = -math.inf
         self._path_received = None
+        self._blocks_logged = 0
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
         config = self._session.config
@@ -199,6 +218,7 @@ class Planner(Node):
         else:
             self.get_logger().warning(f'path rejected: {result.reason}',
                                       throttle_duration_sec=LOG_THROTTLE)
+        self._log_block()
         self._publish_diagnostics()
 
     def _emit_first(self, command):
@@ -210,10 +230,21 @@ class Planner(Node):
     def _on_step(self):
         state = self._session.state
         command = self._session.step(emit=self._publish_command)
+        if self._session.state != state:
+            self._log_block()
         if command is not None and (
                 self._session.state != state
                 or time.monotonic() - self._diagnostics_sent >= STEP_REPORT_PERIOD):
             self._publish_diagnostics()
+
+    def _log_block(self):
+        """Log each stop at a step that was not safe to take once, as an ERROR."""
+        stats = self._session.stats
+        if stats.blocks > self._blocks_logged:
+            self._blocks_logged = stats.blocks
+            block = stats.block
+            if block is not None:
+                self.get_logger().error(block.message)
 
     def _publish_command(self, command):
         stamp = self.get_clock().now().to_msg()
@@ -241,7 +272,7 @@ class Planner(Node):
         stats = status['stats']
         rejected_last = stats.last_rejected_at > stats.last_accepted_at
         level = DiagnosticStatus.OK
-        if status['state'] == ERROR:
+        if status['state'] in (ERROR, BLOCKED):
             level = DiagnosticStatus.ERROR
         elif rejected_last or not stats.converged or stats.clamped_steps:
             level = DiagnosticStatus.WARN
@@ -275,7 +306,20 @@ class Planner(Node):
             'paths_rejected': str(stats.paths_rejected),
             'last_rejected_path': stats.last_rejected,
             'error': stats.error,
+            'blocks': str(stats.blocks),
         }
+        block = stats.block
+        if block is not None:
+            values.update({
+                'blocked_reason': block.message,
+                'blocked_bound': block.violation.bound,
+                'blocked_arc_length_m': f'{block.arc_length:.6f}',
+                'blocked_joint': str(block.violation.joint or block.needed_joint),
+                'blocked_value': f'{block.violation.value:.6g}',
+                'blocked_limit': f'{block.violation.limit:.6g}',
+                'blocked_needed_bend_rad': f'{block.needed_bend:.6f}',
+                'blocked_needed_bend_joint': str(block.needed_joint),
+            })
         self._diagnostics_sent = time.monotonic()
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -13,7 +13,16 @@ States:
     paused      holding the last command (resumes following or retracting)
     done        end of the path or of the feed stroke reached (`stop_reason` says which)
     retracting  feeding back along the traversed path to the entry point (then idle)
+    blocked     the next step could not be taken within the joint limits, continuity and
+                the corridor (core/safety.py): holding the last safe arrangement (commands
+                keep coming, velocity 0); `block` says where and why. Retract, or send a
+                path that can be joined at the tip.
     error       a step failed unexpectedly; nothing is commanded (retract or reset)
+
+Every step is computed on a copy of the follower and checked as it would be commanded (after
+the output clamp) against the previous command; only a step that passes is commanded and
+adopted. So no command breaks a joint limit, jumps beyond the speed bounds or leaves the
+corridor, whatever the path: on a path the snake cannot follow it stops, it does not improvise.
 """
 
 from dataclasses import dataclass, field, fields, replace
@@ -24,14 +33,18 @@ import time
 import numpy as np
 
 from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
-from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
+from snake_path_follower.core import safety
+from snake_path_follower.core.kinematics import bending_of, clamp_to_cone, forward_kinematics
 
 IDLE = 'idle'
 FOLLOWING = 'following'
 PAUSED = 'paused'
 DONE = 'done'
 RETRACTING = 'retracting'
+BLOCKED = 'blocked'
 ERROR = 'error'
+# States in which the body moves from one step to the next.
+MOVING = (FOLLOWING, RETRACTING)
 
 INTERPOLATIONS = ('triangle', 'proportional')
 # Below this feed (m) the body counts as retracted (a reset then commands no jump).
@@ -60,10 +73,17 @@ class PlannerConfig:
     feed_stroke: float = 0.0
     frame_id: str = 'snake_base'
     path_tolerance: float = 0.01
+    max_joint_speed: float = safety.DEFAULT_MAX_JOINT_SPEED
+    max_body_point_speed: float = safety.DEFAULT_MAX_BODY_POINT_SPEED
+    max_tip_deviation: float = safety.DEFAULT_MAX_TIP_DEVIATION
+    max_body_deviation: float = safety.DEFAULT_MAX_BODY_DEVIATION
 
-    # What defines the follower: none of it may change while the body is out.
+    # What defines the follower and its corridor: none of it may change while the body is out.
     GEOMETRY = ('link_lengths', 'joint_limit', 'iteration_tolerance', 'max_iterations',
-                'interpolation', 'use_joint_limits', 'sampling_interval', 'feed_stroke')
+                'interpolation', 'use_joint_limits', 'sampling_interval', 'feed_stroke',
+                'max_tip_deviation', 'max_body_deviation', 'frame_id')
+    # The timing of the motion: not while the body moves (following, retracting).
+    TIMING = ('step_period',)
 
     @classmethod
     def names(cls):
@@ -127,7 +147,23 @@ class PlannerConfig:
                          f'got {self.frame_id!r}')
         if not (math.isfinite(self.path_tolerance) and 0.0 < self.path_tolerance <= 1.0):
             found.append(f'path_tolerance must be in (0, 1] m, got {self.path_tolerance}')
+        for name, high, unit in (('max_joint_speed', 100.0, 'rad/s'),
+                                 ('max_body_point_speed', 100.0, 'm/s'),
+                                 ('max_tip_deviation', 10.0, 'm'),
+                                 ('max_body_deviation', 10.0, 'm')):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= high):
+                found.append(f'{name} must be in (0, {high:g}] {unit}, got {value}')
         return found
+
+    def safety_limits(self):
+        """Return the bounds of one step (core.safety.SafetyLimits) of this configuration."""
+        return safety.SafetyLimits.from_speeds(
+            np.full(len(self.link_lengths), self.joint_limit),
+            max_joint_speed=self.max_joint_speed,
+            max_body_point_speed=self.max_body_point_speed, step_period=self.step_period,
+            max_tip_deviation=self.max_tip_deviation,
+            max_body_deviation=self.max_body_deviation)
 
     def check(self):
         """Raise ConfigError with every problem, or return self."""
@@ -159,6 +195,20 @@ class SubmitResult:
     command: Command = None
 
 
+@dataclass(frozen=True)
+class Block:
+    """Why and where the planner stopped: the step it did not command."""
+
+    violation: safety.Violation
+    arc_length: float         # tip's arc length where it stopped (m along the path)
+    path_length: float        # of the path being followed (m)
+    needed_joint: int         # the joint that needs the largest bend to stay on the path
+    needed_bend: float        # that bend (rad); nan: the path has no point a link ahead
+    joint_limit: float        # rad
+    while_state: str          # following or retracting
+    message: str
+
+
 @dataclass
 class Stats:
     """Counters and last-step figures reported on diagnostics."""
@@ -185,6 +235,8 @@ class Stats:
     last_rejected_at: float = field(default=-math.inf)
     last_accepted_at: float = field(default=-math.inf)
     error: str = ''
+    blocks: int = 0
+    block: Block = None
 
 
 class PlannerSession:
@@ -201,6 +253,7 @@ class PlannerSession:
         self._follower = None
         self._path = None
         self._version = 0
+        self._limits_cache = None
         self.stats = Stats()
         self._set_retracted()
 
@@ -230,6 +283,11 @@ class PlannerSession:
             if changed and self._state != IDLE:
                 return (f'{", ".join(changed)} cannot change while the body is out (state '
                         f'{self._state}); retract to the entry point first')
+            timing = [name for name in PlannerConfig.TIMING
+                      if getattr(config, name) != getattr(self._config, name)]
+            if timing and self._state in MOVING:
+                return (f'{", ".join(timing)} cannot change while the body is moving (state '
+                        f'{self._state}); pause first')
             if changed:
                 try:
                     model = self._make_model(config)
@@ -350,7 +408,9 @@ class PlannerSession:
             follower = PathFollower(
                 self._model, joined, interpolation=config.interpolation,
                 use_joint_limits=config.use_joint_limits,
-                tolerance=config.iteration_tolerance, max_iterations=config.max_iterations)
+                tolerance=config.iteration_tolerance, max_iterations=config.max_iterations,
+                tip_tolerance=config.max_tip_deviation,
+                body_tolerance=config.max_body_deviation)
             return {'kind': 'new', 'path': joined, 'follower': follower}
         joined = snapshot['path'].splice(path, snapshot['tip_arc_length'],
                                          config.path_tolerance)
@@ -382,9 +442,10 @@ class PlannerSession:
         self.stats.last_accepted_at = self._clock()
         command = None
         nothing_ahead = plan['path'].length - self._tip_arc_length < 1e-9
-        if self._state == IDLE or (self._state == DONE and not nothing_ahead):
+        if self._state in (IDLE, BLOCKED) or (self._state == DONE and not nothing_ahead):
             self._state = FOLLOWING
             self._stop_reason = ''
+            self.stats.block = None
             command = self._step_locked()
             if command is not None and emit is not None:
                 emit(command)
@@ -405,7 +466,7 @@ class PlannerSession:
             return command
 
     def _step_locked(self):
-        if self._state == PAUSED:
+        if self._state in (PAUSED, BLOCKED):
             return self._command(self._pitch, self._yaw, self._feed)
         if self._state == FOLLOWING:
             increment = self._config.feed_step
@@ -415,14 +476,22 @@ class PlannerSession:
             return None
         started = self._clock()
         try:
-            arrangement = self._follower.step(increment)
+            arrangement, trial = self._follower.stepped(increment)
+            body = self._commanded(arrangement, trial)
+            violation = safety.check_step(self._safety_limits(), self._last_body(), body)
+            if violation is None and trial.stop_reason == 'off the path':
+                violation = self._end_not_reached(arrangement, trial)
         except Exception as error:  # noqa: B902 - any failure stops the motion, not the node
             self._state = ERROR
             self.stats.error = f'step failed: {type(error).__name__}: {error}'
             self._version += 1
             return None
+        if violation is not None:
+            self._block(violation, arrangement)
+            return self._command(self._pitch, self._yaw, self._feed)
+        self._follower = trial
         elapsed = self._clock() - started
-        command = self._apply(arrangement, elapsed)
+        command = self._apply(arrangement, body, elapsed)
         if self._follower.done:
             self._stop_reason = self._follower.stop_reason
             if self._state == RETRACTING:
@@ -439,10 +508,70 @@ class PlannerSession:
             self._feed = 0.0
             self._tip_arc_length = 0.0
 
-    def _apply(self, arrangement, elapsed):
-        """Record a step's arrangement (lock held) and turn it into a safe Command."""
+    def _safety_limits(self):
+        limits = self._limits_cache
+        if limits is None or limits[0] is not self._config:
+            limits = self._limits_cache = (self._config, self._config.safety_limits())
+        return limits[1]
+
+    def _last_body(self):
+        return safety.Body(self._pitch, self._yaw, self._body)
+
+    def _commanded(self, arrangement, follower):
+        """Return the safety.Body the step would command: the arrangement after the clamp."""
+        pitch, yaw, clamped = clamp_to_cone(arrangement.pitch, arrangement.yaw,
+                                            self._config.joint_limit)
+        if not clamped.any():
+            return safety.Body(pitch, yaw, np.asarray(arrangement.points),
+                               float(arrangement.tip_deviation),
+                               float(arrangement.body_deviation))
+        # The clamp moved the body (the plain method, or rounding): judge what is commanded.
+        points = forward_kinematics(arrangement.base_displacement, pitch, yaw,
+                                    self._model.link_lengths)
+        tip, body = follower.deviation(points)
+        return safety.Body(pitch, yaw, points, tip, body)
+
+    def _end_not_reached(self, arrangement, trial):
+        """Return the Violation of a step whose tip's nearest path point is past the end."""
+        end = np.asarray(trial.path.points[-1])
+        distance = float(np.linalg.norm(np.asarray(arrangement.points[-1]) - end))
+        return safety.Violation(
+            'max_tip_deviation', self.n_sections, distance, self._config.max_tip_deviation,
+            'm', f'leave the tip {distance * 1e3:.1f} mm from the end of the path with the '
+            'path behind it')
+
+    def _block(self, violation, arrangement):
+        """Stop at the last safe arrangement (lock held) and record why and where."""
         config = self._config
-        pitch, yaw, _ = clamp_to_cone(arrangement.pitch, arrangement.yaw, config.joint_limit)
+        needed = self._follower.unlimited_bending(arrangement.base_displacement)
+        if needed is None:
+            joint, bend = 0, math.nan
+            need = ('the path has no point a link length ahead of a joint there (it coils '
+                    'tighter than a link)')
+        else:
+            joint = int(np.argmax(needed)) + 1
+            bend = float(needed[joint - 1])
+            verb = 'would need' if bend > config.joint_limit else 'needs at most'
+            need = (f'to stay on the path joint {joint} {verb} a bend of '
+                    f'{math.degrees(bend):.2f} deg (joint_limit '
+                    f'{math.degrees(config.joint_limit):.2f} deg)')
+        length = self._path.length if self._path is not None else 0.0
+        while_state = self._state
+        message = (f'blocked while {while_state} at arc length {self._tip_arc_length:.4f} m '
+                   f'of {length:.4f} m: {violation.describe()}; {need}. Holding the last '
+                   'safe arrangement: retract, or send a path that can be joined at the tip')
+        self.stats.blocks += 1
+        self.stats.block = Block(violation, self._tip_arc_length, length, joint, bend,
+                                 config.joint_limit, while_state, message)
+        self._resume_state = while_state
+        self._state = BLOCKED
+        self._stop_reason = f'blocked: {violation.bound}'
+        self._version += 1
+
+    def _apply(self, arrangement, body, elapsed):
+        """Record a checked step (lock held) and turn it into its Command."""
+        config = self._config
+        pitch, yaw = body.pitch, body.yaw
         feed = float(np.clip(arrangement.base_displacement, 0.0, config.stroke))
         stats = self.stats
         stats.steps += 1
@@ -453,8 +582,8 @@ class PlannerSession:
         stats.compute_time = elapsed
         stats.max_compute_time = max(stats.max_compute_time, elapsed)
         stats.total_compute_time += elapsed
-        stats.tip_deviation = float(arrangement.tip_deviation)
-        stats.body_deviation = float(arrangement.body_deviation)
+        stats.tip_deviation = body.tip_deviation
+        stats.body_deviation = body.body_deviation
         stats.max_tip_deviation = max(stats.max_tip_deviation, stats.tip_deviation)
         stats.max_body_deviation = max(stats.max_body_deviation, stats.body_deviation)
         excess = bending_of(np.asarray(arrangement.pitch), np.asarray(arrangement.yaw))
@@ -464,7 +593,7 @@ class PlannerSession:
         change = np.concatenate([np.abs(pitch - self._pitch), np.abs(yaw - self._yaw)])
         stats.max_joint_change = max(stats.max_joint_change, float(np.max(change, initial=0)))
         command = self._command(pitch, yaw, feed)
-        self._body = np.asarray(arrangement.points, dtype=float)
+        self._body = np.asarray(body.points, dtype=float)
         self._tip_arc_length = float(arrangement.tip_arc_length)
         self._version += 1
         return command
@@ -504,6 +633,9 @@ class PlannerSession:
                 return True, f'resumed {self._state}'
             if self._state in (FOLLOWING, RETRACTING):
                 return True, f'already {self._state}'
+            if self._state == BLOCKED:
+                return False, ('blocked: the next step is not safe to take; retract, or send '
+                               'a path that can be joined at the tip')
             return False, f'nothing to resume: state is {self._state}'
 
     def retract(self):
@@ -515,6 +647,7 @@ class PlannerSession:
                 return False, f'no traversed path to retract along (state {self._state})'
             self._state = RETRACTING
             self._stop_reason = ''
+            self.stats.block = None
             self._version += 1
             return True, 'retracting along the traversed path'
 
