@@ -8,7 +8,8 @@ from nav_msgs.msg import Path
 import numpy as np
 import pytest
 from snake_path_follower.nodes.conversions import (
-    interleave, joint_names, joint_state, path_message_points, PathMessageError)
+    DuplicateDeliveries, interleave, joint_names, joint_state, path_key, path_message_points,
+    PathMessageError)
 
 
 def path(points, frame='snake_base', pose_frame=None):
@@ -53,3 +54,25 @@ def test_joint_commands_layout():
     msg = joint_state(['feed'], [0.5], [0.1], Time(sec=3))
     assert msg.name == ['feed'] and list(msg.position) == [0.5] and list(msg.velocity) == [0.1]
     assert msg.header.stamp.sec == 3
+
+
+def test_a_message_delivered_on_both_subscriptions_counts_once():
+    deliveries = DuplicateDeliveries()
+    first, second = path_key(path([[0, 0, 0], [1, 0, 0]])), path_key(path([[0, 0, 0]]))
+    # A latched publisher: each message on both subscriptions, in either order.
+    assert not deliveries.is_duplicate(first, 'latched')
+    assert deliveries.is_duplicate(first, 'volatile')
+    assert not deliveries.is_duplicate(second, 'volatile')
+    assert deliveries.is_duplicate(second, 'latched')
+    # The same message sent again is new again; a volatile publisher's repeats all count.
+    assert not deliveries.is_duplicate(first, 'latched')
+    assert deliveries.is_duplicate(first, 'volatile')
+    assert not deliveries.is_duplicate(first, 'volatile')
+    assert not deliveries.is_duplicate(first, 'volatile')
+    # Two bursts interleaved: L1 L2 V1 V2.
+    third = path_key(path([[0, 0, 0], [2, 0, 0]]))
+    fresh = DuplicateDeliveries()
+    assert [fresh.is_duplicate(k, s) for k, s in ((first, 'latched'), (third, 'latched'),
+                                                  (first, 'volatile'), (third, 'volatile'))] \
+        == [False, False, True, True]
+

@@ -13,6 +13,7 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from ros_support import LATCHED_PATH, wait_for
+from snake_path_follower.nodes.qos import VOLATILE_PATH
 from sensor_msgs.msg import JointState
 from snake_path_follower.core import PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
@@ -451,3 +452,25 @@ def test_without_the_method_s_limits_the_commands_are_still_clamped(ros):
     # The unlimited method bends 35.9 deg on R = 300 mm: reported, and clamped on output.
     assert math.degrees(float(status['max_bending_rad'])) == pytest.approx(35.92, abs=0.05)
     assert int(status['clamped_steps']) > 0 and status['level'] == DiagnosticStatus.WARN
+
+
+def test_a_volatile_publisher_s_path_is_followed_and_a_latched_one_counts_once(ros):
+    # What `ros2 topic pub` and most planners use: reliable, volatile.
+    rig = Rig(ros)
+    volatile = ros.publisher(Path, f'{rig.ns}/path', VOLATILE_PATH)
+    ros.wait_for_subscribers(volatile)
+    volatile.publish(path_msg(s_bend_points()))
+    status = rig.wait_state('done')
+    assert status['stop_reason'] == 'end of path' and int(status['paths_accepted']) == 1
+    expected, _ = offline_run(s_bend_points())
+    positions, _, _, _ = rig.commands()
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+    # A latched publisher reaches both subscriptions: its message still counts once.
+    rig.publish(s_bend_points())
+    wait_for(lambda: int(rig.status().get('paths_accepted', 0)) >= 2, DEADLINE,
+             what='the latched path')
+    # A marker after it (rejected: it does not pass the tip): by then both deliveries of the
+    # latched message have been handled, and only one was counted.
+    volatile.publish(path_msg([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
+    status = rig.wait_rejected(1)
+    assert int(status['paths_accepted']) == 2

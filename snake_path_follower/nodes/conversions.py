@@ -6,6 +6,8 @@ angles become sensor_msgs/JointState commands with the names of the ROS interfac
 (`joint_<i>_pitch`, `joint_<i>_yaw` for i = 1..n from the base, then `feed`).
 """
 
+from collections import deque
+
 import numpy as np
 from sensor_msgs.msg import JointState
 from snake_path_follower.core.kinematics import joint_names  # noqa: F401 (re-exported)
@@ -58,6 +60,44 @@ def path_message_points(msg, frame_id):
             f'path has {int(bad.sum())} pose(s) with NaN or infinite positions '
             f'(first at index {int(np.argmax(bad))})')
     return points
+
+
+def path_key(msg):
+    """
+    Return a cheap identity of a nav_msgs/Path: stamp, frame, size and a few positions.
+
+    Enough to tell the two deliveries of one message (two subscriptions) from two messages;
+    O(1) whatever the number of poses.
+    """
+    poses = msg.poses
+    picks = tuple((p.pose.position.x, p.pose.position.y, p.pose.position.z)
+                  for p in (poses[:1] + poses[len(poses) // 2:len(poses) // 2 + 1] + poses[-1:]))
+    stamp = msg.header.stamp
+    return (stamp.sec, stamp.nanosec, msg.header.frame_id, len(poses), picks)
+
+
+class DuplicateDeliveries:
+    """
+    Tell the second delivery of one message over two subscriptions from a new message.
+
+    A latched publisher matches both of the planner's path subscriptions, so each of its
+    messages arrives twice, once on each; a message sent again (even identical) arrives
+    again on both. `is_duplicate(key, source)` is True only for the first arrival on the
+    *other* subscription of a key seen recently, so every message counts once.
+    """
+
+    def __init__(self, memory=8):
+        """Remember the last `memory` unmatched deliveries (two bursts may interleave)."""
+        self._unmatched = deque(maxlen=memory)
+
+    def is_duplicate(self, key, source):
+        """Return True if this delivery repeats a message just seen on the other source."""
+        for entry in self._unmatched:
+            if entry[0] == key and entry[1] != source:
+                self._unmatched.remove(entry)
+                return True
+        self._unmatched.append((key, source))
+        return False
 
 
 def interleave(pitch, yaw):

@@ -5,7 +5,9 @@ A thin adapter between ROS and `PlannerSession` (planner_session.py, no ROS), wh
 core library's PathFollower and the state machine.
 
 Subscribes:
-    path              nav_msgs/Path in `frame_id` (latched publishers accepted)
+    path              nav_msgs/Path in `frame_id`, from latched (transient local) and volatile
+                      publishers alike: two subscriptions, a message delivered on both counts
+                      once
 Publishes, one of each per step while a motion is on (following, paused: hold, retracting):
     joint_commands    sensor_msgs/JointState joint_<i>_pitch, joint_<i>_yaw (rad, rad/s)
     feed_command      sensor_msgs/JointState `feed` (m, m/s)
@@ -38,10 +40,11 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
-    FEED_JOINT, interleave, joint_names, joint_state, path_message_points, PathMessageError)
+    DuplicateDeliveries, FEED_JOINT, interleave, joint_names, joint_state, path_key,
+    path_message_points, PathMessageError)
 from snake_path_follower.nodes.planner_session import (
     BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
-from snake_path_follower.nodes.qos import LATCHED_PATH
+from snake_path_follower.nodes.qos import LATCHED_PATH, VOLATILE_PATH
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
@@ -143,8 +146,11 @@ class Planner(Node):
         self._diagnostics_publisher = self.create_publisher(
             DiagnosticArray, 'diagnostics', 10)
         self._marker_publisher = self.create_publisher(MarkerArray, '~/markers', 10)
-        self.create_subscription(Path, 'path', self._on_path, LATCHED_PATH,
-                                 callback_group=self._path_group)
+        # Latched and volatile publishers alike (qos.py); the second delivery is dropped.
+        self._deliveries = DuplicateDeliveries()
+        for source, qos in (('latched', LATCHED_PATH), ('volatile', VOLATILE_PATH)):
+            self.create_subscription(Path, 'path', functools.partial(self._on_path, source),
+                                     qos, callback_group=self._path_group)
         for name, handler in (('~/pause', self._session.pause),
                               ('~/resume', self._session.resume),
                               ('~/retract', self._session.retract),
@@ -200,7 +206,9 @@ class Planner(Node):
 
     # ---------------------------------------------------------------- paths and steps
 
-    def _on_path(self, msg):
+    def _on_path(self, source, msg):
+        if self._deliveries.is_duplicate(path_key(msg), source):
+            return
         self._path_received = time.perf_counter()
         try:
             points = path_message_points(msg, self._session.config.frame_id)
