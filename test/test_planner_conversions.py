@@ -75,4 +75,3 @@ def test_a_message_delivered_on_both_subscriptions_counts_once():
     assert [fresh.is_duplicate(k, s) for k, s in ((first, 'latched'), (third, 'latched'),
                                                   (first, 'volatile'), (third, 'volatile'))] \
         == [False, False, True, True]
-

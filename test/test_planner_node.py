@@ -13,13 +13,13 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from ros_support import LATCHED_PATH, wait_for
-from snake_path_follower.nodes.qos import VOLATILE_PATH
 from sensor_msgs.msg import JointState
 from snake_path_follower.core import PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names
 from snake_path_follower.nodes.planner import Planner
 from snake_path_follower.nodes.planner_session import ConfigError, PlannerConfig
+from snake_path_follower.nodes.qos import VOLATILE_PATH
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
