@@ -36,3 +36,5 @@ planner:
     # paths: tip 0.01 mm, body 34 mm).
     max_tip_deviation: 0.005
     max_body_deviation: 0.05
+    # A path with more poses is rejected with the reason before it is read.
+    max_path_poses: 100000

@@ -156,12 +156,12 @@ def test_suite_json_has_every_field(tmp_path, capsys):
                  '--interpolations', 'triangle', '--repeats', '1', '--max-steps', '30',
                  '--sections', '6', '12', '--points', '200', '2000', '--scaling-budget', '0.3',
                  '--sqp', 'analytic', 'paper', '--sqp-steps', '8', '--sqp-paper-steps', '2',
-                 '--skip-ros']) == 0
+                 '--skip-ros', '--skip-safety']) == 0
     printed = json.loads(capsys.readouterr().out)
     results = json.loads(output.read_text())
     assert printed == results
     assert set(results) == {'meta', 'core', 'sqp', 'comparisons', 'scaling', 'ros_loop',
-                            'targets'}
+                            'safety', 'targets'}
     core = results['core']
     assert len(core) == 2   # s_bend x (limits, no limits) x triangle
     for row in core:
@@ -197,9 +197,27 @@ def test_suite_json_has_every_field(tmp_path, capsys):
     for key in ('path_latency', 'planner_compute', 'joint_states', 'can', 'peak_rss_mb'):
         assert key in ros
     names = [t['name'] for t in results['targets']]
-    assert len(names) == 10   # two SQP variants: a speed-up and an accuracy row each
+    # Two SQP variants: a speed-up and an accuracy row each; four safety rows (n/a here).
+    assert len(names) == 14
     # The targets (vs the paper's formulation) come first and say so.
     assert "the issue's target" in results['targets'][1]['target']
     assert 'paper' in results['targets'][1]['name']
     assert 'reference' in results['targets'][3]['target']
     assert all(t['passed'] in (True, False, None) for t in results['targets'])
+
+
+def test_safety_rows_time_every_hard_path_and_a_large_path():
+    from snake_path_follower.bench import core_bench, large_path, report
+
+    rows = core_bench.step_time_suite(repeats=1)
+    assert {r['path'] for r in rows} >= {'s_bend', 'u_turn r=10 mm', 'conic helix from t=0'}
+    for row in rows:
+        assert row['steps'] > 0 and 0.0 < row['worst_step_ms'] <= row['max_ms']
+    planner = {r['path']: r['stop'] for r in rows if r['kind'] == 'planner'}
+    assert planner['s_bend'] == 'end of path'
+    assert all(stop.startswith('blocked') for path, stop in planner.items() if path != 's_bend')
+    large = large_path.measure(poses=5000, trials=1)
+    assert large['poses'] == 5000 and large['accept_max_s'] > 0.0
+    assert large['steps_during'] >= 1 and large['oversized_refused_ms'] is not None
+    text = report.render({'safety': {'step_times': rows, 'large_path': large}})
+    assert 'too tight to follow' in text and 'Large path during a motion' in text

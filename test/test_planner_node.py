@@ -474,3 +474,21 @@ def test_a_volatile_publisher_s_path_is_followed_and_a_latched_one_counts_once(r
     volatile.publish(path_msg([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
     status = rig.wait_rejected(1)
     assert int(status['paths_accepted']) == 2
+
+
+def test_a_path_over_max_path_poses_is_rejected_and_a_large_one_followed(ros):
+    rig = Rig(ros, max_path_poses=100_000)
+    ideal = s_bend()
+    dense = np.asarray(ideal.resample(ideal.length / 99_999).points)
+    assert len(dense) == 100_000
+    too_many = np.vstack([dense, dense[-1] + [[1e-5, 0.0, 0.0]]])
+    rig.publish(too_many)
+    status = rig.wait_rejected(1)
+    assert 'path has 100001 poses, more than max_path_poses (100000)' in \
+        status['last_rejected_path']
+    assert status['message'] == 'idle' and len(rig.joints) == 0
+    rig.publish(dense)
+    status = rig.wait_state('done')
+    expected, _ = offline_run(dense)
+    positions, _, _, _ = rig.commands()
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)

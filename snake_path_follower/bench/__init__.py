@@ -9,6 +9,9 @@ Runs, in one process and one run (so every ratio compares numbers measured side 
                 differences: the issue's baseline) and in two stronger ones (summed squares,
                 finite differences / exact gradients)
     scaling     time per step against sections (6..96) and target points (20..20 000)
+    safety      worst-case and median step time on the S-bend and on paths too tight to
+                follow (core step; planner step with its checks), and a 100 000-pose path
+                accepted during a motion (time to accept, how late the steps ran meanwhile)
     ros_loop    the real nodes in mock mode: Path -> first command latency, planner compute,
                 joint_states period and jitter, CAN frames and bus load, peak RSS
 and prints tables (or JSON with --json) with the issue's targets marked pass / MISS.
@@ -27,13 +30,13 @@ FULL = {
     'repeats': 3, 'sections': [6, 12, 24, 48, 96], 'points': [20, 50, 200, 2000, 20000],
     'scaling_budget_s': None, 'sqp': list(SQP_VARIANTS), 'sqp_steps': None,
     'sqp_paper_steps': None, 'ros_duration_s': 60.0, 'latency_trials': 10,
-    'sqp_scenarios': None,
+    'sqp_scenarios': None, 'safety_repeats': 3, 'large_path_trials': 3,
 }
 QUICK = {
     'repeats': 2, 'sections': [6, 12, 24, 48, 96], 'points': [20, 200, 2000, 20000],
     'scaling_budget_s': 0.8, 'sqp': list(SQP_VARIANTS), 'sqp_steps': None,
     'sqp_paper_steps': 12, 'ros_duration_s': 8.0, 'latency_trials': 3,
-    'sqp_scenarios': ['s_bend'],
+    'sqp_scenarios': ['s_bend'], 'safety_repeats': 1, 'large_path_trials': 1,
 }
 
 
@@ -61,6 +64,8 @@ def parse_args(argv):
     parser.add_argument('--sqp-scenarios', nargs='*',
                         help='scenarios the SQP baseline runs on (default: all; --quick: s_bend)')
     parser.add_argument('--skip-ros', action='store_true', help='leave out the ROS loop')
+    parser.add_argument('--skip-safety', action='store_true',
+                        help='leave out the hard-path step times and the large path')
     parser.add_argument('--ros-duration', type=float, dest='ros_duration_s',
                         help='seconds of joint_states to record')
     parser.add_argument('--latency-trials', type=int, help='Paths sent for the latency')
@@ -101,6 +106,13 @@ def run(args):
         'points': points_rows,
         'points_spread': spread,
     }
+    if args.skip_safety:
+        results['safety'] = {'skipped': '--skip-safety'}
+    else:
+        from snake_path_follower.bench import large_path
+        results['safety'] = {
+            'step_times': core_bench.step_time_suite(repeats=args.safety_repeats),
+            'large_path': large_path.measure(trials=args.large_path_trials)}
     from snake_path_follower.bench import ros_loop
     if args.skip_ros:
         results['ros_loop'] = ros_loop.empty_result('--skip-ros')

@@ -7,6 +7,7 @@ feeds by one sampling interval per step (the paper's set-up) until the follower 
 measured afterwards against the scenario's dense ideal path (metrics.PathDistance).
 """
 
+import gc
 import math
 import time
 
@@ -295,3 +296,73 @@ def _ratio(numerator, denominator):
     if numerator is None or denominator is None or not denominator > 0.0:
         return None
     return float(numerator) / float(denominator)
+
+
+# ---------------------------------------------------------------- bounded steps on hard paths
+
+def hard_cases(random_seeds=(1, 2, 3)):
+    """Return [(name, dense path)]: the paths too tight to follow that bound a step's time."""
+    from snake_path_follower.core import hard_paths
+
+    cases = [('u_turn r=10 mm', hard_paths.u_turn()),
+             ('conic helix from t=0', hard_paths.conic_helix_t0()),
+             ('zig-zag 90 deg / 20 mm', hard_paths.zig_zag()),
+             ('reversing', hard_paths.reversing())]
+    cases += [(f'random, curvature <= 40 /m (seed {seed})',
+               hard_paths.random_curvy(seed, max_curvature=40.0)) for seed in random_seeds]
+    return cases
+
+
+def step_time_suite(repeats=3):
+    """
+    Worst-case and median time of one step, on the S-bend and on paths too tight to follow.
+
+    Two rows per path: `core` times PathFollower.step over the whole feed stroke (so the
+    bounded fallback of the steps past the point where the planner stops is timed too);
+    `planner` times PlannerSession.step (the step, the checks, the stop with its report and
+    one hold) until the session stops, as the node runs it. After a warm-up run, `repeats`
+    runs (the steps are deterministic, the same in every run): `max_ms` is the slowest step
+    of all runs (with whatever the machine did meanwhile), `worst_step_ms` the slowest step's
+    best time over the runs (the work it takes).
+    """
+    from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
+
+    model = SnakeModel([LINK_LENGTH] * N_SECTIONS, JOINT_LIMIT)
+    rows = []
+    gc.collect()
+    gc.freeze()
+    for name, dense in [('s_bend', scenarios.s_bend())] + hard_cases():
+        targets = dense.resample(INTERVAL)
+        runs = {'core': [], 'planner': []}
+        stops = {}
+        for run in range(repeats + 1):
+            follower = PathFollower(model, targets, tolerance=TOLERANCE)
+            times = []
+            while not follower.done:
+                before = time.perf_counter()
+                follower.step(INTERVAL)
+                times.append(time.perf_counter() - before)
+            stops['core'] = follower.stop_reason
+            session = PlannerSession(PlannerConfig())
+            session.submit_path(np.asarray(targets.points))
+            session_times = []
+            while session.state == 'following':
+                before = time.perf_counter()
+                session.step()
+                session_times.append(time.perf_counter() - before)
+            before = time.perf_counter()
+            session.step()  # one hold (blocked: velocity 0; done: nothing)
+            session_times.append(time.perf_counter() - before)
+            stops['planner'] = session.status()['stop_reason'] or session.state
+            if run:  # the first run warms up
+                runs['core'].append(times)
+                runs['planner'].append(session_times)
+        for kind, timed in runs.items():
+            count = min(len(t) for t in timed)
+            table = 1e3 * np.array([t[:count] for t in timed])
+            rows.append({'path': name, 'kind': kind, 'steps': count,
+                         'median_ms': float(np.median(table)),
+                         'worst_step_ms': float(table.min(axis=0).max()),
+                         'max_ms': float(table.max()), 'stop': stops[kind]})
+    gc.unfreeze()
+    return rows

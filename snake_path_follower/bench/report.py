@@ -78,6 +78,20 @@ def evaluate_targets(results):
         '<= 1 (linear; passes <= 1.1)',
         _get(results, 'scaling', 'sections_exponent', 'gentle, limits'), '',
         lambda v: v <= 1.1)
+    safety = results.get('safety', {})
+    hard = [r for r in safety.get('step_times', []) if r['path'] != 's_bend']
+    add('step on hard paths (U-turn, helix from t=0, curvature 40 /m...), worst step',
+        '<= 2 ms (its best time over the runs: the work)',
+        max((r['worst_step_ms'] for r in hard), default=None), 'ms', lambda v: v <= 2.0)
+    s_bend_core = next((r for r in safety.get('step_times', [])
+                        if r['path'] == 's_bend' and r['kind'] == 'core'), None)
+    add('S-bend, core step, median (the safety run)', '<= 0.05 ms',
+        _get(s_bend_core, 'median_ms'), 'ms', lambda v: v <= 0.05)
+    large = safety.get('large_path', {})
+    add('100 000-pose path accepted during a motion (worst trial)', '< 1 s',
+        large.get('accept_max_s'), 's', lambda v: v < 1.0)
+    add('meanwhile, the latest step against its schedule', '<= 20 ms',
+        large.get('step_late_max_ms'), 'ms', lambda v: v <= 20.0)
     ros = results.get('ros_loop', {})
     add('joint_states period, mean', '50 ms (+-0.5)', _get(ros, 'joint_states', 'mean_ms'),
         'ms', lambda v: abs(v - 50.0) <= 0.5)
@@ -169,6 +183,26 @@ def render(results):
             [[r['requested_points'], r['interval_mm'], r['steps'], r['complete'],
               r['median_ms'], r['p95_ms'], r['iterations_total']]
              for r in scaling['points']]))
+    safety = results.get('safety', {})
+    if safety.get('step_times'):
+        parts.append(table(
+            'Step time on the S-bend and on paths too tight to follow (6 x 185 mm, 30 deg, '
+            '5 mm): core = PathFollower.step over the whole stroke (fallback included), '
+            'planner = PlannerSession.step with its checks until it stops; worst step = the '
+            "slowest step's best time over the runs, max = slowest of all (machine noise "
+            'included)',
+            ['path', 'kind', 'steps', 'median ms', 'worst step ms', 'max ms', 'stop'],
+            [[r['path'], r['kind'], r['steps'], r['median_ms'], r['worst_step_ms'],
+              r['max_ms'], r['stop']] for r in safety['step_times']]))
+    large = safety.get('large_path')
+    if large:
+        parts.append(table(
+            f"Large path during a motion ({large['source']})",
+            ['poses', 'MB', 'step period s', 'trials', 'accept median s', 'accept max s',
+             'steps meanwhile', 'latest step ms', 'oversized refused ms'],
+            [[large['poses'], large['bytes'] / 1e6, large['step_period_s'], large['trials'],
+              large['accept_median_s'], large['accept_max_s'], large['steps_during'],
+              large['step_late_max_ms'], large['oversized_refused_ms']]]))
     ros = results.get('ros_loop', {})
     if ros:
         if ros.get('skipped'):

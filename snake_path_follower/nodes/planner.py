@@ -41,7 +41,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
     DuplicateDeliveries, FEED_JOINT, interleave, joint_names, joint_state, path_key,
-    path_message_points, PathMessageError)
+    PathMessageError, serialized_path_points)
 from snake_path_follower.nodes.planner_session import (
     BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
 from snake_path_follower.nodes.qos import LATCHED_PATH, VOLATILE_PATH
@@ -104,6 +104,10 @@ PARAMETERS = {
     'path_tolerance': (DEFAULTS.path_tolerance, ParameterDescriptor(
         description='largest distance (m) from the tip to a new path for it to be joined',
         floating_point_range=_range(1e-6, 1.0))),
+    'max_path_poses': (DEFAULTS.max_path_poses, ParameterDescriptor(
+        description='largest number of poses a path may have; a larger one is rejected '
+                    'with the reason before it is read',
+        integer_range=[IntegerRange(from_value=2, to_value=100_000_000, step=1)])),
     'max_joint_speed': (DEFAULTS.max_joint_speed, ParameterDescriptor(
         description='largest speed of any joint angle (rad/s): no two consecutive commands '
                     'differ by more than this x step_period; a step that would is not '
@@ -150,7 +154,7 @@ class Planner(Node):
         self._deliveries = DuplicateDeliveries()
         for source, qos in (('latched', LATCHED_PATH), ('volatile', VOLATILE_PATH)):
             self.create_subscription(Path, 'path', functools.partial(self._on_path, source),
-                                     qos, callback_group=self._path_group)
+                                     qos, callback_group=self._path_group, raw=True)
         for name, handler in (('~/pause', self._session.pause),
                               ('~/resume', self._session.resume),
                               ('~/retract', self._session.retract),
@@ -206,12 +210,17 @@ class Planner(Node):
 
     # ---------------------------------------------------------------- paths and steps
 
-    def _on_path(self, source, msg):
-        if self._deliveries.is_duplicate(path_key(msg), source):
+    def _on_path(self, source, data):
+        # Serialized (raw): the positions are read from the bytes (conversions.py), not
+        # through a Python object per pose; in the path callback group, off the step timer.
+        if self._deliveries.is_duplicate(path_key(data), source):
             return
         self._path_received = time.perf_counter()
+        poses = 0
         try:
-            points = path_message_points(msg, self._session.config.frame_id)
+            config = self._session.config
+            points = serialized_path_points(data, config.frame_id, config.max_path_poses)
+            poses = len(points)
             result = self._session.submit_path(points, emit=self._emit_first)
         except PathMessageError as error:
             result = self._session.reject(str(error))
@@ -221,7 +230,7 @@ class Planner(Node):
             status = self._session.status()
             # Throttled: online planners re-send paths often; diagnostics count every one.
             self.get_logger().info(
-                f'path of {len(msg.poses)} poses accepted ({status["path_length"]:.3f} m '
+                f'path of {poses} poses accepted ({status["path_length"]:.3f} m '
                 f'to follow), {status["state"]}', throttle_duration_sec=LOG_THROTTLE)
         else:
             self.get_logger().warning(f'path rejected: {result.reason}',

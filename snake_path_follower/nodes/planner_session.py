@@ -49,6 +49,9 @@ MOVING = (FOLLOWING, RETRACTING)
 INTERPOLATIONS = ('triangle', 'proportional')
 # Below this feed (m) the body counts as retracted (a reset then commands no jump).
 RETRACTED_FEED = 1e-6
+# A path of more points is refused: 100 000 points are 500 m at the 5 mm sampling, or 1 m at
+# 10 micrometres; validating and resampling them takes about 30 ms (bench: large_path).
+DEFAULT_MAX_PATH_POSES = 100_000
 # Angles within this of the limit count as on the limit (rounding of the core's geometry).
 LIMIT_SLACK = 1e-9
 
@@ -73,6 +76,7 @@ class PlannerConfig:
     feed_stroke: float = 0.0
     frame_id: str = 'snake_base'
     path_tolerance: float = 0.01
+    max_path_poses: int = DEFAULT_MAX_PATH_POSES
     max_joint_speed: float = safety.DEFAULT_MAX_JOINT_SPEED
     max_body_point_speed: float = safety.DEFAULT_MAX_BODY_POINT_SPEED
     max_tip_deviation: float = safety.DEFAULT_MAX_TIP_DEVIATION
@@ -147,6 +151,8 @@ class PlannerConfig:
                          f'got {self.frame_id!r}')
         if not (math.isfinite(self.path_tolerance) and 0.0 < self.path_tolerance <= 1.0):
             found.append(f'path_tolerance must be in (0, 1] m, got {self.path_tolerance}')
+        if not 2 <= self.max_path_poses <= 100_000_000:
+            found.append(f'max_path_poses must be 2..100000000, got {self.max_path_poses}')
         for name, high, unit in (('max_joint_speed', 100.0, 'rad/s'),
                                  ('max_body_point_speed', 100.0, 'm/s'),
                                  ('max_tip_deviation', 10.0, 'm'),
@@ -337,6 +343,9 @@ class PlannerSession:
         lock held, so commands reach `emit` in step order whichever thread steps).
         """
         config = self._config
+        if len(points) > config.max_path_poses:
+            return self._reject(f'path has {len(points)} poses, more than max_path_poses '
+                                f'({config.max_path_poses})')
         try:
             target = TargetPath(np.asarray(points, dtype=float))
             path = target.resample(config.sampling_interval)
