@@ -38,3 +38,6 @@ planner:
     max_body_deviation: 0.05
     # A path with more poses is rejected with the reason before it is read.
     max_path_poses: 100000
+    # A path the preview finds cannot be followed to its end: follow it up to the last safe
+    # step and stop there (blocked), or reject it up front.
+    infeasible_path: follow

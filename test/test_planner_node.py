@@ -14,7 +14,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from ros_support import LATCHED_PATH, wait_for
 from sensor_msgs.msg import JointState
-from snake_path_follower.core import PathFollower, SnakeModel, TargetPath
+from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names
 from snake_path_follower.nodes.planner import Planner
@@ -184,7 +184,7 @@ def test_s_bend_followed_to_done_matches_core_within_limits(ros):
     assert float(status['progress']) == pytest.approx(1.0, abs=1e-3)
     assert int(status['steps']) == len(positions)
     assert int(status['total_iterations']) >= len(positions)
-    wait_for(lambda: any(len(m.markers) == 3 and len(m.markers[0].points) > 100
+    wait_for(lambda: any(len(m.markers) == 5 and len(m.markers[0].points) > 100
                          for m in rig.markers.messages), 5.0, what='path/body/joint markers')
     # Done: nothing more is commanded.
     count = len(rig.joints)
@@ -492,3 +492,37 @@ def test_a_path_over_max_path_poses_is_rejected_and_a_large_one_followed(ros):
     expected, _ = offline_run(dense)
     positions, _, _, _ = rig.commands()
     np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+
+
+def test_the_forecast_on_diagnostics_and_markers_and_infeasible_paths_rejected(ros):
+    rig = Rig(ros)
+    u_turn = hard_paths.u_turn().resample(0.005).points
+    rig.publish(u_turn)
+    wait_for(lambda: 'forecast' in rig.status(), DEADLINE, what='the forecast')
+    forecast = rig.status()
+    assert forecast['forecast_followable'] == 'false'
+    assert forecast['forecast_stop_reason'].startswith('blocked: ')
+    status = rig.wait_state('blocked')
+    # The follow did what the preview said.
+    assert float(status['blocked_arc_length_m']) == pytest.approx(
+        float(forecast['forecast_followable_to_m']), abs=1e-6)
+    assert status['forecast_stop_reason'] == f"blocked: {status['blocked_bound']}"
+
+    def forecast_markers():
+        for msg in reversed(rig.markers.messages):
+            named = {m.ns: m for m in msg.markers}
+            if 'forecast_blocked' in named and named['forecast_blocked'].points:
+                return named
+        return None
+    named = wait_for(forecast_markers, DEADLINE, what='forecast markers')
+    followable = np.array([[p.x, p.y, p.z] for p in named['forecast_followable'].points])
+    assert len(followable) > 10
+    blocked = named['forecast_blocked'].points[0]
+    assert blocked.x >= followable[:, 0].max() - 0.02
+    assert named['forecast_followable'].color.g > named['forecast_blocked'].color.g
+    # Reject mode: the same path is refused up front, nothing moves.
+    strict = Rig(ros, infeasible_path='reject')
+    strict.publish(u_turn)
+    status = strict.wait_rejected(1)
+    assert 'not followable' in status['last_rejected_path']
+    assert status['message'] == 'idle' and len(strict.joints) == 0

@@ -282,3 +282,48 @@ def test_no_command_breaks_a_limit_jumps_or_leaves_the_corridor(config, path):
             # Done at the end only with the tip on the end.
             tip = judge.previous[2][-1]
             assert np.linalg.norm(tip - status['path_points'][-1]) <= config.max_tip_deviation
+
+
+# ---------------------------------------------------------------- the preview
+
+@pytest.mark.parametrize('name', ['s_bend', 'u_turn', 'zig_zag', 'conic_helix_t0', 'corner'])
+def test_the_preview_forecasts_what_the_follow_then_does(name):
+    paths = {'s_bend': scenarios.s_bend(), 'corner': TargetPath(
+        [[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.3, 0.3, 0.0]])}
+    path = paths.get(name) or HARD[name][0]
+    config = PlannerConfig()
+    session = PlannerSession(config)
+    judge = Judge(config)
+    result, _ = run(session, path.resample(0.005).points, judge, max_steps=0)
+    forecast = session.status()['forecast']
+    assert result.accepted and forecast is not None
+    while session.state == FOLLOWING:
+        judge(session.step(), session.status()['path_points'])
+    status = session.status()
+    assert forecast.steps == status['stats'].steps
+    assert forecast.followable_to == pytest.approx(status['tip_arc_length'], abs=1e-12)
+    assert forecast.stop_reason == status['stop_reason']
+    assert forecast.followable == (status['state'] == DONE)
+    assert forecast.tip_deviation_max == pytest.approx(status['stats'].max_tip_deviation)
+    assert forecast.body_deviation_max == pytest.approx(status['stats'].max_body_deviation)
+    if status['state'] == BLOCKED:
+        block = status['stats'].block
+        assert forecast.violation == block.violation
+        assert forecast.blocked_at >= forecast.followable_to
+        assert 'then blocked at arc length' in forecast.describe()
+    else:
+        assert forecast.violation is None and 'to the end of path' in forecast.describe()
+
+
+def test_infeasible_paths_rejected_up_front_when_so_configured():
+    config = PlannerConfig(infeasible_path='reject')
+    session = PlannerSession(config)
+    result = session.submit_path(hard_paths.u_turn().resample(0.005).points)
+    assert not result.accepted and session.state == IDLE
+    assert 'not followable' in result.reason and 'then blocked at arc length' in result.reason
+    assert session.status()['stats'].commands == 0
+    result = session.submit_path(scenarios.s_bend().resample(0.005).points)
+    assert result.accepted and session.state == FOLLOWING
+    assert session.status()['forecast'].followable
+    with pytest.raises(Exception, match='infeasible_path'):
+        PlannerConfig(infeasible_path='maybe').check()

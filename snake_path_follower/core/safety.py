@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from snake_path_follower.core.kinematics import bending_of
+from snake_path_follower.core.kinematics import bending_of, clamp_to_cone, forward_kinematics
 
 # Bending angles within this of the limit count as on it (rounding of the geometry), rad.
 LIMIT_SLACK = 1e-9
@@ -141,3 +141,40 @@ def check_step(limits, previous, candidate):
                          float(moves[point]), limits.max_point_step, 'm',
                          f'move {name} by {moves[point] * 1e3:.1f} mm in one step')
     return None
+
+
+def commanded_body(arrangement, follower, joint_limit, link_lengths):
+    """
+    Return the Body a step would command: the arrangement after the cone clamp.
+
+    When the clamp changes nothing (the method's limits hold) that is the arrangement; when
+    it does (the plain method, rounding), the body is rebuilt from the clamped angles and
+    measured against the path again, so what is judged is what is commanded.
+    """
+    pitch, yaw, clamped = clamp_to_cone(arrangement.pitch, arrangement.yaw, joint_limit)
+    if not clamped.any():
+        return Body(pitch, yaw, np.asarray(arrangement.points), float(arrangement.tip_deviation),
+                    float(arrangement.body_deviation))
+    points = forward_kinematics(arrangement.base_displacement, pitch, yaw, link_lengths)
+    tip, body = follower.deviation(points)
+    return Body(pitch, yaw, points, tip, body)
+
+
+def evaluate_step(follower, increment, limits, previous, joint_limit):
+    """
+    Return (arrangement, stepped follower, Body as commanded, Violation or None) of one step.
+
+    The follower does not move (the step runs on a copy). One definition for the planner's
+    steps and for its preview, so the forecast is what the follow will do.
+    """
+    arrangement, trial = follower.stepped(increment)
+    body = commanded_body(arrangement, trial, joint_limit, follower.model.link_lengths)
+    violation = check_step(limits, previous, body)
+    if violation is None and trial.stop_reason == 'off the path':
+        end = np.asarray(trial.path.points[-1])
+        distance = float(np.linalg.norm(np.asarray(arrangement.points[-1]) - end))
+        violation = Violation(
+            'max_tip_deviation', len(body.pitch), distance, limits.max_tip_deviation, 'm',
+            f'leave the tip {distance * 1e3:.1f} mm from the end of the path with the path '
+            'behind it')
+    return arrangement, trial, body, violation

@@ -16,7 +16,8 @@ and
                       state (idle / following / paused / done / retracting / blocked /
                       error); blocked: ERROR with where and why (blocked_*); on every
                       change, every 0.1 s at most while moving, every 1 s otherwise
-    ~/markers         visualization_msgs/MarkerArray: path, body, joints
+    ~/markers         visualization_msgs/MarkerArray: path, body, joints, and the preview's
+                      forecast (followable part green, first blocked point red)
 Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
 Parameters: see config/planner.yaml; invalid values are refused with the reason.
 
@@ -34,6 +35,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Path
+import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -104,6 +106,10 @@ PARAMETERS = {
     'path_tolerance': (DEFAULTS.path_tolerance, ParameterDescriptor(
         description='largest distance (m) from the tip to a new path for it to be joined',
         floating_point_range=_range(1e-6, 1.0))),
+    'infeasible_path': (DEFAULTS.infeasible_path, ParameterDescriptor(
+        description='what a path gets that the preview finds cannot be followed to its end: '
+                    'follow (up to the last safe step, then blocked) or reject (up front)',
+        additional_constraints='follow or reject')),
     'max_path_poses': (DEFAULTS.max_path_poses, ParameterDescriptor(
         description='largest number of poses a path may have; a larger one is rejected '
                     'with the reason before it is read',
@@ -325,6 +331,17 @@ class Planner(Node):
             'error': stats.error,
             'blocks': str(stats.blocks),
         }
+        forecast = status['forecast']
+        if forecast is not None:
+            values.update({
+                'forecast': forecast.describe(),
+                'forecast_followable': str(forecast.followable).lower(),
+                'forecast_followable_to_m': f'{forecast.followable_to:.6f}',
+                'forecast_tip_deviation_max_m': f'{forecast.tip_deviation_max:.6g}',
+                'forecast_body_deviation_max_m': f'{forecast.body_deviation_max:.6g}',
+                'forecast_stop_reason': forecast.stop_reason,
+                'forecast_blocked_at_m': f'{forecast.blocked_at:.6f}',
+            })
         block = stats.block
         if block is not None:
             values.update({
@@ -354,10 +371,14 @@ class Planner(Node):
         header_stamp = self.get_clock().now().to_msg()
         frame = self._session.config.frame_id
         markers = MarkerArray()
+        followable, blocked = _forecast_points(status)
         specs = (
             ('path', Marker.LINE_STRIP, status['path_points'], 0.003, (0.2, 0.6, 1.0, 0.8)),
             ('body', Marker.LINE_STRIP, status['body_points'], 0.012, (1.0, 0.55, 0.1, 1.0)),
             ('joints', Marker.SPHERE_LIST, status['body_points'], 0.025, (0.9, 0.1, 0.1, 1.0)),
+            # The preview: the part that can be followed (green), the first blocked point (red).
+            ('forecast_followable', Marker.LINE_STRIP, followable, 0.006, (0.1, 0.8, 0.2, 0.9)),
+            ('forecast_blocked', Marker.SPHERE_LIST, blocked, 0.03, (1.0, 0.0, 0.0, 1.0)),
         )
         for marker_id, (ns, kind, points, width, rgba) in enumerate(specs):
             marker = Marker()
@@ -372,6 +393,18 @@ class Planner(Node):
             marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
             markers.markers.append(marker)
         self._marker_publisher.publish(markers)
+
+
+def _forecast_points(status):
+    """Return (the followable part of the path, [the first blocked point]) of the forecast."""
+    forecast, path = status['forecast'], status['path_points']
+    if forecast is None or len(path) < 2:
+        return path[:0], path[:0]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    followable = path[arc <= forecast.followable_to + 1e-9]
+    blocked = (np.asarray([forecast.blocked_point]) if forecast.blocked_point is not None
+               else path[:0])
+    return followable, blocked
 
 
 @functools.lru_cache(maxsize=8)

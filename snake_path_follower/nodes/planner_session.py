@@ -33,8 +33,8 @@ import time
 import numpy as np
 
 from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
-from snake_path_follower.core import safety
-from snake_path_follower.core.kinematics import bending_of, clamp_to_cone, forward_kinematics
+from snake_path_follower.core import preview, safety
+from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: F401
 
 IDLE = 'idle'
 FOLLOWING = 'following'
@@ -47,6 +47,7 @@ ERROR = 'error'
 MOVING = (FOLLOWING, RETRACTING)
 
 INTERPOLATIONS = ('triangle', 'proportional')
+INFEASIBLE_PATH = ('follow', 'reject')
 # Below this feed (m) the body counts as retracted (a reset then commands no jump).
 RETRACTED_FEED = 1e-6
 # A path of more points is refused: 100 000 points are 500 m at the 5 mm sampling, or 1 m at
@@ -77,6 +78,9 @@ class PlannerConfig:
     frame_id: str = 'snake_base'
     path_tolerance: float = 0.01
     max_path_poses: int = DEFAULT_MAX_PATH_POSES
+    # A path the preview finds cannot be followed to its end: 'follow' it to the last safe
+    # step and stop there (blocked), or 'reject' it up front.
+    infeasible_path: str = 'follow'
     max_joint_speed: float = safety.DEFAULT_MAX_JOINT_SPEED
     max_body_point_speed: float = safety.DEFAULT_MAX_BODY_POINT_SPEED
     max_tip_deviation: float = safety.DEFAULT_MAX_TIP_DEVIATION
@@ -151,6 +155,9 @@ class PlannerConfig:
                          f'got {self.frame_id!r}')
         if not (math.isfinite(self.path_tolerance) and 0.0 < self.path_tolerance <= 1.0):
             found.append(f'path_tolerance must be in (0, 1] m, got {self.path_tolerance}')
+        if self.infeasible_path not in INFEASIBLE_PATH:
+            found.append(f'infeasible_path must be one of {", ".join(INFEASIBLE_PATH)}, got '
+                         f'{self.infeasible_path!r}')
         if not 2 <= self.max_path_poses <= 100_000_000:
             found.append(f'max_path_poses must be 2..100000000, got {self.max_path_poses}')
         for name, high, unit in (('max_joint_speed', 100.0, 'rad/s'),
@@ -260,6 +267,8 @@ class PlannerSession:
         self._path = None
         self._version = 0
         self._limits_cache = None
+        self._generation = 0  # paths handed over: a preview belongs to one of them
+        self._forecast = None
         self.stats = Stats()
         self._set_retracted()
 
@@ -351,6 +360,7 @@ class PlannerSession:
             path = target.resample(config.sampling_interval)
         except PathError as error:
             return self._reject(str(error))
+        forecast = None
         for attempt in range(3):
             with self._lock:
                 snapshot = self._snapshot()
@@ -358,18 +368,45 @@ class PlannerSession:
                 plan = self._join(snapshot, path, config)
             except PathError as error:
                 return self._reject(str(error))
+            if config.infeasible_path == 'reject' and forecast is None:
+                # Up front, in the caller's thread (the node's path worker), not under the lock.
+                forecast = self._preview(plan, snapshot, config)
+                if not forecast.followable:
+                    return self._reject(f'path not followable (infeasible_path: reject): '
+                                        f'{forecast.describe()}')
             with self._lock:
                 if self._version == snapshot['version']:
-                    return self._hand_over(plan, emit)
-        # Steps keep overtaking the join: do it under the lock (one splice, no resampling).
+                    result = self._hand_over(plan, emit)
+                    break
+        else:
+            # Steps keep overtaking the join: do it under the lock (one splice, no resampling).
+            with self._lock:
+                snapshot = self._snapshot()
+                try:
+                    plan = self._join(snapshot, path, config)
+                except PathError as error:
+                    reason = str(error)
+                else:
+                    result = self._hand_over(plan, emit)
+                    reason = ''
+            if reason:
+                return self._reject(reason)
+        generation = self._generation
+        if forecast is None:
+            # The dry run of the whole path, after the hand-over: the first step is not
+            # delayed, and a newer path cancels it.
+            forecast = self._preview(plan, snapshot, config,
+                                     cancelled=lambda: self._generation != generation)
         with self._lock:
-            try:
-                plan = self._join(self._snapshot(), path, config)
-            except PathError as error:
-                reason = str(error)
-            else:
-                return self._hand_over(plan, emit)
-        return self._reject(reason)
+            if self._generation == generation:
+                self._forecast = forecast
+                self._version += 1
+        return result
+
+    def _preview(self, plan, snapshot, config, cancelled=None):
+        """Return the core.preview Forecast of following a joined path from the snapshot."""
+        return preview.preview(plan['follower'], config.safety_limits(), config.joint_limit,
+                               snapshot['body'], config.feed_step, cancelled=cancelled)
 
     def reject(self, reason):
         """Record a path refused before it reached the session (e.g. a wrong frame)."""
@@ -389,6 +426,7 @@ class PlannerSession:
             # O(1), and replace_path on the copy builds its own working path.
             'follower': self._follower.copy() if self._follower is not None else None,
             'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
+            'body': preview.body_of(self._pitch, self._yaw, self._body),
         }
 
     def _join(self, snapshot, path, config):
@@ -447,6 +485,8 @@ class PlannerSession:
             self._tip_arc_length = 0.0
         self._path = plan['path']
         self._version += 1
+        self._generation += 1
+        self._forecast = None  # until the preview of this path is in
         self.stats.paths_accepted += 1
         self.stats.last_accepted_at = self._clock()
         command = None
@@ -485,11 +525,9 @@ class PlannerSession:
             return None
         started = self._clock()
         try:
-            arrangement, trial = self._follower.stepped(increment)
-            body = self._commanded(arrangement, trial)
-            violation = safety.check_step(self._safety_limits(), self._last_body(), body)
-            if violation is None and trial.stop_reason == 'off the path':
-                violation = self._end_not_reached(arrangement, trial)
+            arrangement, trial, body, violation = safety.evaluate_step(
+                self._follower, increment, self._safety_limits(), self._last_body(),
+                self._config.joint_limit)
         except Exception as error:  # noqa: B902 - any failure stops the motion, not the node
             self._state = ERROR
             self.stats.error = f'step failed: {type(error).__name__}: {error}'
@@ -525,29 +563,6 @@ class PlannerSession:
 
     def _last_body(self):
         return safety.Body(self._pitch, self._yaw, self._body)
-
-    def _commanded(self, arrangement, follower):
-        """Return the safety.Body the step would command: the arrangement after the clamp."""
-        pitch, yaw, clamped = clamp_to_cone(arrangement.pitch, arrangement.yaw,
-                                            self._config.joint_limit)
-        if not clamped.any():
-            return safety.Body(pitch, yaw, np.asarray(arrangement.points),
-                               float(arrangement.tip_deviation),
-                               float(arrangement.body_deviation))
-        # The clamp moved the body (the plain method, or rounding): judge what is commanded.
-        points = forward_kinematics(arrangement.base_displacement, pitch, yaw,
-                                    self._model.link_lengths)
-        tip, body = follower.deviation(points)
-        return safety.Body(pitch, yaw, points, tip, body)
-
-    def _end_not_reached(self, arrangement, trial):
-        """Return the Violation of a step whose tip's nearest path point is past the end."""
-        end = np.asarray(trial.path.points[-1])
-        distance = float(np.linalg.norm(np.asarray(arrangement.points[-1]) - end))
-        return safety.Violation(
-            'max_tip_deviation', self.n_sections, distance, self._config.max_tip_deviation,
-            'm', f'leave the tip {distance * 1e3:.1f} mm from the end of the path with the '
-            'path behind it')
 
     def _block(self, violation, arrangement):
         """Stop at the last safe arrangement (lock held) and record why and where."""
@@ -671,6 +686,7 @@ class PlannerSession:
             self._stop_reason = ''
             self._follower = None
             self._path = None
+            self._forecast = None
             self._set_retracted()
             self.stats = Stats()
             self._version += 1
@@ -705,4 +721,5 @@ class PlannerSession:
                 'pitch': self._pitch.copy(),
                 'yaw': self._yaw.copy(),
                 'version': self._version,
+                'forecast': self._forecast,
             }
