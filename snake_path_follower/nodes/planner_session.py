@@ -395,8 +395,13 @@ class PlannerSession:
         if forecast is None:
             # The dry run of the whole path, after the hand-over: the first step is not
             # delayed, and a newer path cancels it.
-            forecast = self._preview(plan, snapshot, config,
-                                     cancelled=lambda: self._generation != generation)
+            def cancelled():
+                # Polled every dry-run step: also a moment for the step thread to take the
+                # GIL at once rather than after the interpreter's switch interval (5 ms).
+                time.sleep(0)
+                return self._generation != generation
+
+            forecast = self._preview(plan, snapshot, config, cancelled=cancelled)
         with self._lock:
             if self._generation == generation:
                 self._forecast = forecast
