@@ -10,10 +10,14 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # The simulated devices' EDS files: read by the package (the mock is built from them) and
+    # installed under share/ for users who point a CANopen tool at them.
+    package_data={PACKAGE + '.hardware': ['eds/*.eds']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml') + glob('config/*.rviz'))),
+        ('share/' + PACKAGE + '/eds', sorted(glob(PACKAGE + '/hardware/eds/*.eds'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -26,6 +30,7 @@ setup(
         'console_scripts': [
             'planner = snake_path_follower.nodes.planner:main',
             'hardware_bridge = snake_path_follower.nodes.hardware_bridge:main',
+            'mock_robot = snake_path_follower.nodes.mock_robot:main',
             'path_publisher = snake_path_follower.nodes.path_publisher:main',
             'demo = snake_path_follower.demo:main',
             'reproduce = snake_path_follower.reproduce:main',

@@ -18,7 +18,8 @@ from catkin_pkg.package import parse_package
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGE = 'snake_path_follower'
-EXECUTABLES = {'planner', 'hardware_bridge', 'path_publisher', 'demo', 'reproduce', 'bench'}
+EXECUTABLES = {'planner', 'hardware_bridge', 'mock_robot', 'path_publisher', 'demo', 'reproduce',
+               'bench'}
 
 
 def console_scripts():
@@ -46,6 +47,15 @@ def test_manifest_parses_with_catkin_pkg_as_ament_python():
             'visualization_msgs', 'python3-numpy', 'python3-can', 'canopen-pip'} <= depends
     test_depends = {dep.name for dep in package.test_depends}
     assert {'ament_flake8', 'ament_pep257', 'python3-pytest'} <= test_depends
+
+
+def test_the_license_file_is_the_license_the_manifest_names():
+    license_name = parse_package(ROOT).licenses[0]
+    assert license_name == 'Apache-2.0'
+    with open(os.path.join(ROOT, 'LICENSE'), encoding='utf-8') as stream:
+        text = stream.read()
+    assert 'Apache License' in text and 'Version 2.0, January 2004' in text
+    assert "license='Apache-2.0'" in open(os.path.join(ROOT, 'setup.py')).read()
 
 
 def test_setup_declares_every_executable():

@@ -58,6 +58,14 @@ def test_joint_commands_layout():
     assert msg.header.stamp.sec == 3
 
 
+def test_commands_carry_no_negative_zero():
+    pitch, yaw = np.array([-0.0, 0.1]), np.array([0.0, -0.0])
+    msg = joint_state(joint_names(2), interleave(pitch, yaw), interleave(-pitch * 0.0, yaw),
+                      Time())
+    assert list(msg.position) == [0.0, 0.0, 0.1, 0.0]
+    assert all(math.copysign(1.0, v) == 1.0 for v in [*msg.position, *msg.velocity] if v == 0.0)
+
+
 def test_a_message_delivered_on_both_subscriptions_counts_once():
     deliveries = DuplicateDeliveries()
     first = path_key(serialize_message(path([[0, 0, 0], [1, 0, 0]])))

@@ -29,9 +29,10 @@ _N = 6  # sections of the default (paper) robot
 # name: (default, description). Lists stand for "one value per drive/joint" (or one value
 # for all, where said).
 DEFAULTS = {
-    'mock': (False, 'simulate the drives and encoders on the bus (python-can virtual)'),
-    'interface': ('socketcan', 'python-can interface (socketcan on the robot, virtual in mock)'),
-    'channel': ('can0', 'python-can channel'),
+    'interface': ('socketcan', 'python-can interface: socketcan on the robot, udp_multicast to '
+                  'the simulated robot (mock_robot), virtual in-process'),
+    'channel': ('can0', 'python-can channel (udp_multicast: the multicast group address)'),
+    'udp_port': (43113, 'udp_multicast only: UDP port of the simulated bus'),
     'bitrate': (1000000, 'CAN bit rate (bit/s); used where the interface sets it'),
     'control_period': (0.01, 'SYNC and setpoint period (s); 0x60C2 of every drive is set to it'),
     'heartbeat_period': (0.05, 'producer heartbeat time written to 0x1017 of every node (s)'),
@@ -43,6 +44,8 @@ DEFAULTS = {
     'step_period': (0.2, 'command period assumed until command stamps tell it (s)'),
     'auto_enable': (False, 'enable the drives at start-up without a service call'),
     'sdo_timeout': (0.3, 'SDO response timeout during configuration (s)'),
+    'drive_eds': ('', 'EDS file of the drives, checked at start ("": the simulated drive\'s)'),
+    'encoder_eds': ('', 'EDS file of the encoder modules, checked at start ("": simulated)'),
     'link_lengths': ([0.185] * _N, 'joint-to-joint length of every link (m); sets n'),
     'joint_limit': (math.radians(30.0), 'cone limit of every joint bending angle (rad)'),
     'hole_radius': (0.012, 'radius of the cable holes (m)'),
@@ -232,6 +235,8 @@ class BusConfig:
             ol.interpolation_period(v['control_period'])
         except ValueError as error:
             raise ConfigError(f'control_period: {error}') from None
+        if not 1 <= int(v['udp_port']) <= 65535:
+            raise ConfigError('udp_port must be a UDP port, 1..65535')
         if int(v['encoder_sync_divider']) < 1 or int(v['encoder_sync_divider']) > 240:
             raise ConfigError('encoder_sync_divider must be 1..240 (CiA 301 transmission type)')
         if v['heartbeat_timeout'] <= v['heartbeat_period']:
@@ -279,6 +284,9 @@ class BusConfig:
         delay = v['closed_loop_delay']
         if not (isinstance(delay, (int, float)) and math.isfinite(delay) and 0.0 <= delay <= 1.0):
             raise ConfigError(f'closed_loop_delay must be in [0, 1] s, got {delay!r}')
+        for name in ('drive_eds', 'encoder_eds'):
+            if not isinstance(v[name], str):
+                raise ConfigError(f'{name} must be a file name (or empty), got {v[name]!r}')
         if not 0.0 <= v['mock_cable_elasticity'] < 0.5:
             raise ConfigError('mock_cable_elasticity must be in [0, 0.5)')
 
