@@ -276,6 +276,12 @@ def test_no_command_breaks_a_limit_jumps_or_leaves_the_corridor(config, path):
         assert block.violation.bound in BOUNDS and block.violation.bound in block.message
         assert block.violation.value > block.violation.limit
         judge(session.step(), status['path_points'])  # the hold is safe too
+    forecast = status['forecast']
+    if status['state'] != FOLLOWING and status['stats'].paths_accepted == 1:
+        # The preview said what the follow then did.
+        assert forecast.steps == status['stats'].steps
+        assert forecast.stop_reason == status['stop_reason']
+        assert forecast.followable_to == pytest.approx(status['tip_arc_length'], abs=1e-12)
     if status['state'] == DONE:
         assert status['stop_reason'] in ('end of path', 'feed stroke')
         if status['stop_reason'] == 'end of path':

@@ -48,20 +48,22 @@ class Forecast:
 
 
 def preview(follower, limits, joint_limit, previous, feed_step, *, max_steps=None,
-            cancelled=None):
+            cancelled=None, start_arc=None):
     """
     Return the Forecast of following `follower`'s path from its state on, forward.
 
     previous: the Body last commanded (continuity is judged from it). cancelled: a callable
     polled every step; when it returns True the run stops with stop_reason 'cancelled'.
-    The follower itself does not move (every step runs on a copy).
+    start_arc: the tip's arc length as the caller reports it now (default: the follower's
+    arrangement's), where the forecast stands if not even one step can be taken. The
+    follower itself does not move (every step runs on a copy).
     """
     path_length = follower.path.length
     stroke = min(follower.model.feed_stroke, follower.model.total_length)
     if max_steps is None:
         max_steps = int(math.ceil(stroke / feed_step)) + 2
     current = follower
-    tip_arc = float(follower.arrangement.tip_arc_length)
+    tip_arc = float(follower.arrangement.tip_arc_length if start_arc is None else start_arc)
     tip_max = body_max = 0.0
     steps = 0
     while steps < max_steps:

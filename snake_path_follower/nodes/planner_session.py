@@ -410,8 +410,10 @@ class PlannerSession:
 
     def _preview(self, plan, snapshot, config, cancelled=None):
         """Return the core.preview Forecast of following a joined path from the snapshot."""
+        start_arc = 0.0 if plan['kind'] == 'new' else snapshot['tip_arc_length']
         return preview.preview(plan['follower'], config.safety_limits(), config.joint_limit,
-                               snapshot['body'], config.feed_step, cancelled=cancelled)
+                               snapshot['body'], config.feed_step, cancelled=cancelled,
+                               start_arc=start_arc)
 
     def reject(self, reason):
         """Record a path refused before it reached the session (e.g. a wrong frame)."""
