@@ -170,11 +170,14 @@ def evaluate_step(follower, increment, limits, previous, joint_limit):
     arrangement, trial = follower.stepped(increment)
     body = commanded_body(arrangement, trial, joint_limit, follower.model.link_lengths)
     violation = check_step(limits, previous, body)
-    if violation is None and trial.stop_reason == 'off the path':
+    if violation is None and trial.stop_reason in ('end of path', 'off the path'):
+        # The end only with the tip, as commanded, on it: the core judged its own
+        # arrangement, which the clamp may have moved.
         end = np.asarray(trial.path.points[-1])
-        distance = float(np.linalg.norm(np.asarray(arrangement.points[-1]) - end))
-        violation = Violation(
-            'max_tip_deviation', len(body.pitch), distance, limits.max_tip_deviation, 'm',
-            f'leave the tip {distance * 1e3:.1f} mm from the end of the path with the path '
-            'behind it')
+        distance = float(np.linalg.norm(np.asarray(body.points[-1]) - end))
+        if trial.stop_reason == 'off the path' or distance > limits.max_tip_deviation:
+            violation = Violation(
+                'max_tip_deviation', len(body.pitch), distance, limits.max_tip_deviation, 'm',
+                f'stop the tip {distance * 1e3:.1f} mm from the end of the path, its nearest '
+                'path point past the end')
     return arrangement, trial, body, violation
