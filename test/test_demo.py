@@ -147,3 +147,14 @@ def test_demo_refuses_an_unreadable_path_file(tmp_path):
     result = run_demo('--path-file', str(garbage), timeout=60)
     assert result.returncode != 0
     assert 'not a number' in result.stderr
+
+
+def test_a_demo_that_does_not_finish_says_why_and_fails(tmp_path):
+    result = run_demo('--scenario', 's_bend', '--speedup', '4', '--timeout', '2',
+                      '--output', str(tmp_path))
+    assert result.returncode == 1, result.stdout + result.stderr
+    summary = json.loads((tmp_path / 'summary.json').read_text())
+    assert not summary['ok'] and not summary['reached_done']
+    assert summary['failures'][0].startswith('did not reach done')
+    assert 'result                            FAILED' in result.stdout
+    assert 'did not reach done' in result.stdout
