@@ -149,7 +149,7 @@ def summarise(run, link_lengths, joint_limit, thresholds=demo_verdict.Thresholds
         summary['within_limits'] = bool(
             summary['max_commanded_bending_deg'] <= summary['joint_limit_deg'] + 1e-4
             and summary.get('max_measured_bending_deg', 0.0)
-            <= summary['joint_limit_deg'] + np.degrees(1e-3))
+            <= summary['joint_limit_deg'] + thresholds.measured_limit_margin_deg)
     summary['thresholds'] = thresholds.as_dict()
     summary['failures'] = demo_verdict.failures(summary, thresholds)
     summary['ok'] = not summary['failures']

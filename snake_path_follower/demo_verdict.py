@@ -26,6 +26,11 @@ class Thresholds:
     encoder_period_ms: float = 50.0
     encoder_period_tolerance: float = 0.10
     encoder_jitter_p99_ms: float = 100.0
+    # How far a measured pose may pass the joint limit (commands never may): the three drives
+    # of a section lag independently, so while they catch up after a late control cycle the
+    # joint their cables make can lie a little outside the cone (0.12 deg seen on a machine
+    # at load 6); a wrong cable model or a missing clamp shows whole degrees.
+    measured_limit_margin_deg: float = 0.5
 
     def as_dict(self):
         return asdict(self)
@@ -42,7 +47,8 @@ def failures(summary, thresholds=Thresholds()):
         problems.append(
             f"beyond the joint limit of {summary.get('joint_limit_deg')} deg: commanded "
             f"{summary.get('max_commanded_bending_deg')}, measured "
-            f"{summary.get('max_measured_bending_deg')} deg")
+            f"{summary.get('max_measured_bending_deg')} deg (measured may pass it by "
+            f'{thresholds.measured_limit_margin_deg} deg)')
     problems += _tracking_failures(summary, thresholds)
     problems += _encoder_failures(summary, thresholds)
     return problems

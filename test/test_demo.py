@@ -19,6 +19,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 from snake_path_follower import demo_report
 from snake_path_follower.demo import planner_geometry
+from snake_path_follower.demo_verdict import Thresholds
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 DEMO_TOPICS = {
@@ -54,7 +55,7 @@ def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
     assert summary['steps'] >= 150  # 942 mm at 5 mm per step, less the start
     limit = summary['joint_limit_deg']
     assert summary['max_commanded_bending_deg'] <= limit + 1e-6
-    assert summary['max_measured_bending_deg'] <= limit + 0.05
+    assert summary['max_measured_bending_deg'] <= limit + Thresholds().measured_limit_margin_deg
     # The planner keeps the tip on the path; the mock robot tracks the commands closely.
     assert summary['tip_deviation_mm'] < 0.5
     # Measured against commanded, delayed by the lag that fits best (drive lag + one step):

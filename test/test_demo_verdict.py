@@ -102,6 +102,23 @@ def test_a_command_beyond_the_joint_limit_fails():
     assert any('beyond the joint limit' in p for p in problems)
 
 
+def test_a_measured_pose_may_pass_the_limit_by_the_margin_not_more():
+    # Every yaw joint bends to 29.9 deg; the measurement peaks a little, then a lot, beyond.
+    def bend_to(peak_deg):
+        return lambda t: np.radians(29.9) + np.radians(peak_deg - 29.9) * np.exp(
+            -((np.asarray(t) - 5.0) / 0.2) ** 2)
+    run = synthetic_run(measured=bend_to(30.2))
+    for row in run.commands.positions:
+        row[1::2] = [np.radians(29.9)] * 6
+    summary, problems = verdict(run)
+    assert summary['within_limits'] and not any('joint limit' in p for p in problems)
+    run.measured = synthetic_run(measured=bend_to(31.0)).measured
+    summary, problems = verdict(run)
+    assert summary['max_measured_bending_deg'] == pytest.approx(31.0, abs=0.01)
+    assert not summary['within_limits']
+    assert any('beyond the joint limit of 30.0 deg' in p for p in problems)
+
+
 def test_missing_figures_are_failures_not_passes():
     assert failures({'reached_done': True, 'steps': 10, 'within_limits': True}) == [
         'no tracking figures (no encoder readings while the snake moved)',
@@ -114,4 +131,5 @@ def test_thresholds_are_the_documented_ones():
     # README, section "The demo's verdict", quotes these numbers.
     assert Thresholds() == Thresholds(tracking_rms_deg=2.0, tracking_max_deg=12.0,
                                       encoder_period_ms=50.0, encoder_period_tolerance=0.10,
-                                      encoder_jitter_p99_ms=100.0)
+                                      encoder_jitter_p99_ms=100.0,
+                                      measured_limit_margin_deg=0.5)
