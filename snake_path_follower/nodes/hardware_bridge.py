@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.can_trace import check_trace_file, open_traced_bus
 from snake_path_follower.hardware.drive_master import DriveMaster
+from snake_path_follower.hardware.eds_check import check_config
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
 from snake_path_follower.nodes.bus_parameters import declare_bus_config
@@ -83,6 +84,7 @@ class HardwareBridge(Node):
         self._diagnostics_lock = threading.Lock()
         self._last_levels = None
 
+        check_config(self.config)  # the drives' EDS offer what the master needs, or no start
         self.generator = SetpointGenerator(self.config)
         # Optional CAN trace (hardware/can_trace.py): the master then runs on a traced bus.
         self.declare_parameter('can_trace_file', '', ParameterDescriptor(
