@@ -2,13 +2,15 @@
 
 import math
 
+from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
-from snake_path_follower.core.kinematics import bending_of as bending
+from snake_path_follower.core.kinematics import bending_of as bending, clamp_to_cone
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
-from snake_path_follower.hardware.setpoints import CommandError, parse_command, SetpointGenerator
+from snake_path_follower.hardware.setpoints import (
+    CommandError, HermiteSegment, monotone_velocities, parse_command, SetpointGenerator)
 
 NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')]
 
@@ -161,3 +163,177 @@ def test_state_decoding_and_controlword_walk():
     assert ol.next_controlword(ol.FAULT, ol.GOAL_ENABLED, ol.CW_FAULT_RESET) == 0
     assert ol.next_controlword(ol.FAULT, ol.GOAL_DISABLED, 0) == 0
     assert ol.next_controlword(ol.OPERATION_ENABLED, ol.GOAL_QUICK_STOP) == ol.CW_QUICK_STOP
+
+
+# --- setpoints the bridge can justify (issue 12): property tests over random commands -------
+
+LIMIT = math.radians(30.0)
+CONFIG = BusConfig.from_dict({})
+MAX_CABLE_STEP = CONFIG.max_cable_speed * CONFIG.control_period
+MAX_FEED_STEP = CONFIG.max_feed_speed * CONFIG.control_period
+absurd = st.sampled_from([0.0, 1e-3, -1e-3, 0.3, -0.3, 20.0, -20.0, 1e3, -1e3, 1e6, -1e6])
+
+
+@st.composite
+def joint_commands(draw):
+    """Draw a few joint commands: positions to twice the limit, velocities to 1e6 rad/s."""
+    count = draw(st.integers(1, 5))
+    commands = []
+    for _ in range(count):
+        position = np.array(draw(st.lists(st.floats(-2 * LIMIT, 2 * LIMIT), min_size=12,
+                                          max_size=12)))
+        velocity = np.array(draw(st.lists(absurd, min_size=12, max_size=12)))
+        gap = draw(st.sampled_from([0.05, 0.2, 0.2, 0.35, 0.6]))
+        commands.append((position, velocity, gap))
+    return commands
+
+
+def _drive(gen, commands, command, state):
+    """Send `commands` with `command(gen, position, velocity, now)`; record every step."""
+    t = 0.0
+    for position, velocity, gap in commands:
+        command(gen, position, velocity, t)
+        for _ in range(int(round(gap / gen.dt))):
+            t += gen.dt
+            gen.step(now=t)
+            state()
+    return t
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(joint_commands())
+def test_joint_setpoints_stay_within_limits_and_never_pass_the_commands(commands):
+    gen = generator()
+    lengths, poses = [gen._lengths.copy()], [gen.position.copy()]
+
+    def record():
+        lengths.append(gen._lengths.copy())
+        poses.append(gen.position.copy())
+
+    _drive(gen, commands, lambda g, p, v, t: g.command_joints(p, v, now=t), record)
+    lengths, poses = np.array(lengths), np.array(poses)
+    assert np.all(bending(poses[:, 0::2], poses[:, 1::2]) <= LIMIT + 1e-9)
+    assert lengths.min() >= CONFIG.cable_travel[0] - 1e-12
+    assert lengths.max() <= CONFIG.cable_travel[1] + 1e-12
+    assert np.abs(np.diff(lengths, axis=0)).max() <= MAX_CABLE_STEP * (1 + 1e-9)
+    # never past what was commanded: every coordinate within the start and the (cone-clamped)
+    # commanded positions; a velocity never carries a setpoint beyond them
+    clamped = []
+    for position, _, _ in commands:
+        pitch, yaw, _ = clamp_to_cone(position[0::2], position[1::2], LIMIT)
+        target = np.empty(12)
+        target[0::2], target[1::2] = pitch, yaw
+        clamped.append(target)
+    hull = np.array([np.zeros(12)] + clamped)
+    assert np.all(poses >= hull.min(axis=0) - 1e-9) and np.all(poses <= hull.max(axis=0) + 1e-9)
+    counts = gen.status()['clamp_counts']
+    beyond = sum(np.any(bending(p[0::2], p[1::2]) > LIMIT + 1e-6) for p, _, _ in commands)
+    assert counts['joint_limit'] == beyond  # every clamp onto the cone counted
+
+
+@st.composite
+def feed_commands(draw):
+    monotone = draw(st.booleans())
+    count = draw(st.integers(1, 6))
+    positions = draw(st.lists(st.floats(-0.5, 2.0), min_size=count, max_size=count))
+    if monotone:
+        positions = sorted(positions)
+    velocities = draw(st.lists(absurd, min_size=count, max_size=count))
+    gaps = draw(st.lists(st.sampled_from([0.05, 0.2, 0.35, 0.6, 1.0]), min_size=count,
+                         max_size=count))
+    return monotone, list(zip(positions, velocities, gaps))
+
+
+@settings(max_examples=60, deadline=None)
+@given(feed_commands())
+def test_feed_setpoints_stay_in_travel_never_pass_and_never_go_backwards(case):
+    monotone, commands = case
+    gen = generator()
+    feeds = [gen.feed]
+    _drive(gen, commands, lambda g, p, v, t: g.command_feed(p, v, now=t),
+           lambda: feeds.append(gen.feed))
+    feeds = np.array(feeds)
+    low, high = CONFIG.feed_travel
+    assert feeds.min() >= low and feeds.max() <= high
+    assert np.abs(np.diff(feeds)).max(initial=0.0) <= MAX_FEED_STEP * (1 + 1e-9)
+    targets = [min(max(p, low), high) for p, _, _ in commands]
+    assert feeds.min() >= min([0.0] + targets) - 1e-12
+    assert feeds.max() <= max([0.0] + targets) + 1e-12
+    if monotone and targets[0] >= 0.0:
+        assert np.all(np.diff(feeds) >= 0.0), 'feed went backwards on forward commands'
+    counts = gen.status()['clamp_counts']
+    assert counts['feed_travel'] == sum(not low <= p <= high for p, _, _ in commands)
+    fast = sum(abs(v) > CONFIG.max_feed_speed and low <= p <= high for p, v, _ in commands)
+    assert counts['command_velocity'] == fast
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), st.floats(0.01, 1.0))
+def test_shaped_cubic_is_monotone_between_its_ends(values, duration):
+    p0, v0, p1, v1 = ([v] for v in values)
+    v0s, v1s = monotone_velocities(p0, [v0[0] * 100], p1, [v1[0] * 100], duration)
+    segment = HermiteSegment(0.0, duration, p0, v0s, p1, v1s)
+    samples = np.array([segment.evaluate(t)[0][0] for t in np.linspace(0, duration, 101)])
+    steps = np.diff(samples)
+    assert np.all(steps * np.sign(p1[0] - p0[0]) >= -1e-12)
+    assert samples.min() >= min(p0[0], p1[0]) and samples.max() <= max(p0[0], p1[0])
+
+
+def test_absurd_feed_velocities_neither_overshoot_nor_strand_the_feed():
+    """The issue's case: 0.05 m at +1000 m/s moved the feed to 0.365 m and then stuck."""
+    gen = generator()
+    gen.command_feed(0.05, 1000.0, now=0.0)
+    _, _, _, feed, _ = run(gen, 0.0, 6.0)
+    assert feed.max() <= 0.05 + 1e-12 and feed[-1] == pytest.approx(0.05)
+    assert gen.status()['clamp_counts']['command_velocity'] == 1
+    gen.command_feed(0.0, -100.0, now=6.0)
+    _, _, _, feed, _ = run(gen, 6.0, 7.0)
+    assert feed.min() >= 0.0 and feed[-1] == pytest.approx(0.0)  # back within 1 s
+
+
+@pytest.mark.parametrize('speed', [20.0, 1e6])
+def test_absurd_joint_velocities_neither_overshoot_nor_stick(speed):
+    """The issue's case: 0.1 rad at 20 rad/s went to 0.5235 rad, at 1e6 rad/s stuck."""
+    gen = generator()
+    command, velocity = np.zeros(12), np.zeros(12)
+    command[0], velocity[0] = 0.1, speed
+    gen.command_joints(command, velocity, now=0.0)
+    _, position, _, _, _ = run(gen, 0.0, 2.0)
+    assert position[:, 0].max() <= 0.1 + 1e-12
+    assert position[-1, 0] == pytest.approx(0.1)
+    assert gen.status()['clamp_counts']['command_velocity'] == 1
+    assert 'command velocity' in gen.status()['last_warning']
+
+
+def test_commands_on_the_limit_up_to_rounding_are_counted_but_not_warnings():
+    gen = generator()
+    pitch, yaw, _ = clamp_to_cone(np.full(6, 0.5), np.full(6, 0.5), LIMIT)
+    command = np.empty(12)
+    command[0::2], command[1::2] = pitch * (1 + 1e-9), yaw * (1 + 1e-9)  # rounding past it
+    for k in range(10):
+        gen.command_joints(command, np.zeros(12), now=0.2 * k)
+        run(gen, 0.2 * k, 0.2 * (k + 1))
+    status = gen.status()
+    assert status['clamp_counts']['joint_limit'] == 0
+    assert status['clamp_counts']['on_limit'] > 0
+    assert not status['clamped_recently'] or 'cable speed' in status['last_warning']
+
+
+def test_a_start_from_measured_lengths_that_fit_no_pose_ramps_within_the_cable_limit():
+    """Lagging drives leave lengths no pose explains: no jump, no stall, limits kept."""
+    gen = generator()
+    target = np.zeros(12)
+    target[0::2] = 0.2
+    gen.command_joints(target, np.zeros(12), now=0.0)
+    run(gen, 0.0, 1.0)
+    counts = gen.counts()
+    rng = np.random.default_rng(3)
+    measured = counts + np.append(rng.uniform(-400, 400, 18), 0.0)  # 0.6 mm misfits
+    gen.reset_from_counts(measured)
+    assert np.allclose(gen.counts(), measured)  # the first target is where the drives are
+    previous = gen.counts()
+    gen.command_joints(np.zeros(12), np.zeros(12), now=1.0)
+    for t in 1.0 + 0.01 * np.arange(1, 300):
+        counts = gen.step(now=t)
+        assert np.max(np.abs(counts - previous)[:-1]) <= MAX_CABLE_STEP * 651899.1
+        previous = counts
+    assert np.allclose(gen.position, 0.0, atol=1e-9) and not np.any(gen._residual)

@@ -8,12 +8,26 @@ consecutive commands (arrival times where stamps do not help; `step_period` befo
 command), and the segment ends one period after the command's stamp (so transport delays do not
 stretch or squeeze the segments); period and due times are smoothed (a phase-locked loop on
 the command grid) so that jitter of the sender does not ripple the velocity. Setpoint
-position and velocity therefore stay continuous from one command to the next. When the next
-command is late the setpoint goes on with the commanded velocity for half a period more, then
-holds; after `command_timeout` without commands it is reported as a hold.
+position and velocity stay continuous from one command to the next while the commands are
+consistent; after `command_timeout` without commands it is reported as a hold.
+
+What the bridge does not trust (the setpoint stays justified by the commanded positions):
+- a commanded velocity beyond the speed limits is scaled down onto them (counted,
+  `command_velocity`): the feed's to `max_feed_speed`, a joint velocity vector until no cable
+  would move faster than `max_cable_speed`;
+- the segment's end velocities are shaped so that the cubic is monotone between the setpoint
+  and the command in every coordinate (Fritsch-Carlson: a velocity against the direction of
+  the segment becomes zero, one beyond three times the segment's mean speed is cut to it): the
+  setpoint never passes the commanded position, and the feed never goes backwards unless a
+  command lies behind it;
+- a late next command finds the setpoint at the last commanded position, standing: velocities
+  are never used to extrapolate past it.
 
 Clamping (every clamp is counted and reported, never silent):
 - a command beyond the cone joint limit is pulled back radially (in pitch/yaw) onto the limit;
+  within `LIMIT_ROUNDING` of it (a planner that respects the same limit, up to rounding) this
+  is counted as `on_limit`, which is not a warning; so is an interpolated setpoint between two
+  commands on the cone that the cubic would bend out of it, projected back onto the cone;
 - each control-period step from the last setpoint to the interpolated one is shortened (same
   direction, largest feasible fraction by bisection) until every joint is within its limit,
   every cable's length change within `cable_travel` and every cable's speed within
@@ -21,7 +35,13 @@ Clamping (every clamp is counted and reported, never silent):
   limits are checked on the cable lengths, not joint by joint);
 - the feed is limited to `feed_travel` and `max_feed_speed`.
 Setpoints leave as drive counts in drive order (cable drives of section 1..n, cables 0..2, then
-the feed), clipped to each drive's travel in counts as a last guard.
+the feed), clipped to each drive's travel in counts as a last guard (counted if it acts).
+
+Start of motion (`reset_from_counts`): the setpoint state becomes the drives' state. Measured
+cable lengths rarely fit one pose exactly (drive lag, stretch); the pose is their least-squares
+fit and the misfit is kept as an offset on the cable lengths that is worked off within half of
+the cable speed budget per control period, so the first targets are the drives' own positions
+and every later one is within the per-cycle limits.
 
 Closed loop (`closed_loop`, off by default; `joint_loop.JointLoop`): the joint setpoint above is
 the nominal one (what the commands ask for, continuous from command to command); the drives get
@@ -39,7 +59,13 @@ import numpy as np
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
 from snake_path_follower.hardware.joint_loop import JointLoop
 
-CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'feed_speed')
+CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'feed_speed',
+               'command_velocity', 'on_limit')
+# Clamps that mean the commands asked for more than the robot may do (WARN); `on_limit` is a
+# command on the limit up to rounding, or the interpolation between two such commands.
+WARNING_CLAMPS = tuple(kind for kind in CLAMP_KINDS if kind != 'on_limit')
+# A command this far beyond the cone limit (rad) is on the limit, rounded.
+LIMIT_ROUNDING = 1e-6
 
 
 class CommandError(ValueError):
@@ -78,28 +104,45 @@ def parse_command(names, positions, velocities, expected_names):
     return position[order], (velocity[order] if velocity is not None else None)
 
 
+def monotone_velocities(p0, v0, p1, v1, duration):
+    """
+    Return (v0, v1) shaped so the cubic Hermite is monotone in every coordinate.
+
+    Fritsch-Carlson: with the secant m = (p1 - p0) / duration, a velocity of the other sign
+    than m (or any velocity where p0 = p1) becomes zero and one beyond 3 m is cut to 3 m; the
+    cubic then stays between p0 and p1, never overshooting the commanded position.
+    """
+    p0, v0, p1, v1 = (np.array(a, dtype=float) for a in (p0, v0, p1, v1))
+    secant = (p1 - p0) / duration
+    bound = 3.0 * np.abs(secant)
+    direction = np.sign(secant)
+    shaped = []
+    for velocity in (v0, v1):
+        along = np.clip(velocity * direction, 0.0, bound)
+        shaped.append(np.where(direction != 0.0, along * direction, 0.0))
+    return shaped[0], shaped[1]
+
+
 class HermiteSegment:
     """
-    Cubic Hermite from (p0, v0) at t0 to (p1, v1) at t0 + duration.
+    Cubic Hermite from (p0, v0) at t0 to (p1, v1) at t0 + duration, monotone per coordinate.
 
-    After the end it goes on with v1 for `overrun` (a fraction of the duration, so that a next
-    command arriving a little late does not stop and restart the motion), then holds.
+    The velocities are shaped by `monotone_velocities`; after the end the segment stands at
+    p1 (a late next command must not make the setpoint run past the commanded position).
     """
 
-    def __init__(self, t0, duration, p0, v0, p1, v1, overrun=0.5):
+    def __init__(self, t0, duration, p0, v0, p1, v1):
         self.t0 = t0
         self.duration = duration
-        self.overrun = overrun
-        self.p0, self.v0, self.p1, self.v1 = (np.array(a, dtype=float)
-                                              for a in (p0, v0, p1, v1))
+        self.p0 = np.array(p0, dtype=float)
+        self.p1 = np.array(p1, dtype=float)
+        self.v0, self.v1 = monotone_velocities(self.p0, v0, self.p1, v1, duration)
 
     def evaluate(self, t):
         """Return (position, velocity) at time t."""
         s = (t - self.t0) / self.duration
         if s >= 1.0:
-            if s < 1.0 + self.overrun:
-                return self.p1 + self.v1 * (t - self.t0 - self.duration), self.v1.copy()
-            return self.p1 + self.v1 * self.overrun * self.duration, np.zeros_like(self.p1)
+            return self.p1.copy(), np.zeros_like(self.p1)
         s = max(s, 0.0)
         h = self.duration
         s2, s3 = s * s, s * s * s
@@ -107,7 +150,9 @@ class HermiteSegment:
         d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
         position = h00 * self.p0 + h10 * h * self.v0 + h01 * self.p1 + h11 * h * self.v1
         velocity = (d00 * self.p0 + d01 * self.p1) / h + d10 * self.v0 + d11 * self.v1
-        return position, velocity
+        # The cubic is monotone; rounding must not take it past either end.
+        low, high = np.minimum(self.p0, self.p1), np.maximum(self.p0, self.p1)
+        return np.clip(position, low, high), velocity
 
 
 class _CommandStream:
@@ -200,10 +245,15 @@ class SetpointGenerator:
                                   config.encoder_timeout)
         self.feed = 0.0
         self.feed_velocity = 0.0
+        # Cable length changes sent (what the drives were told): those of position + correction
+        # plus `_residual`, the misfit of measured lengths to any pose after a start of motion.
         self._lengths = self.model.length_changes(self.position[0::2], self.position[1::2])
+        self._residual = np.zeros_like(self._lengths)
         self.clamp_counts = dict.fromkeys(CLAMP_KINDS, 0)
         self.last_clamp = ''
         self.last_clamp_time = None
+        self.last_warning_time = None
+        self.last_warning = ''
         self._update_scaling_arrays()
 
     def _update_scaling_arrays(self):
@@ -216,6 +266,7 @@ class SetpointGenerator:
         """Start a segment to a validated joint command (planner order, rad, rad/s)."""
         now = time.monotonic() if now is None else now
         position = np.asarray(position, dtype=float)
+        excess = bending_of(position[0::2], position[1::2]) - self.limits
         pitch, yaw, over = clamp_to_cone(position[0::2], position[1::2], self.limits)
         with self._lock:
             stream = self._joints
@@ -226,13 +277,19 @@ class SetpointGenerator:
                             else (position - previous) / period)
             velocity = np.array(velocity, dtype=float)
             if np.any(over):
-                joints = ', '.join(str(j + 1) for j in np.flatnonzero(over))
-                self._report('joint_limit', f'command beyond the joint limit at joint(s) '
-                             f'{joints}: clamped onto the limit', now)
+                beyond = np.flatnonzero(excess > LIMIT_ROUNDING)
+                if beyond.size:
+                    joints = ', '.join(str(j + 1) for j in beyond)
+                    self._report('joint_limit', f'command beyond the joint limit at joint(s) '
+                                 f'{joints} (up to {np.degrees(excess.max()):.3f} deg): '
+                                 'clamped onto the limit', now)
+                else:
+                    self._report('on_limit', 'command on the joint limit (rounding)', now)
                 for j in np.flatnonzero(over):
                     velocity[2 * j:2 * j + 2] = 0.0
             target = np.empty_like(position)
             target[0::2], target[1::2] = pitch, yaw
+            velocity = self._limit_joint_velocity(target, velocity, now)
             start = self._segment_start(now)
             due = stream.due_time(self._end_time(stamp, now, period), now)
             stream.segment = HermiteSegment(start, due - start, self.position, self.velocity,
@@ -253,11 +310,39 @@ class SetpointGenerator:
                 self._report('feed_travel', f'feed command {position:.4f} m beyond the feed '
                              f'travel {self.feed_travel}: clamped', now)
                 velocity = 0.0
+            limit = self.max_feed_step / self.dt
+            if abs(velocity) > limit:
+                self._report('command_velocity', f'feed command velocity {velocity:.4g} m/s '
+                             f'beyond the feed speed limit {limit:g} m/s: clamped', now)
+                velocity = math.copysign(limit, velocity)
             start = self._segment_start(now)
             due = stream.due_time(self._end_time(stamp, now, period), now)
             stream.segment = HermiteSegment(start, due - start, [self.feed],
                                             [self.feed_velocity], [target], [float(velocity)])
             stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
+
+    def _limit_joint_velocity(self, position, velocity, now):
+        """
+        Scale a commanded joint velocity so that no cable moves faster than the speed limit.
+
+        The cable speeds are the cable model's change along the velocity direction (a
+        difference over a step of at most 1e-4 rad, so absurd velocities stay finite).
+        """
+        largest = float(np.max(np.abs(velocity), initial=0.0))
+        if largest == 0.0:
+            return velocity
+        h = 1e-4 / largest
+        ahead = position + h * velocity
+        rates = (self.model.length_changes(ahead[0::2], ahead[1::2])
+                 - self.model.length_changes(position[0::2], position[1::2])) / h
+        fastest = float(np.max(np.abs(rates)))
+        limit = self.max_cable_step / self.dt
+        if fastest <= limit * (1.0 + 1e-9):
+            return velocity
+        self._report('command_velocity', f'joint command velocity up to {largest:.4g} rad/s '
+                     f'moves a cable at {fastest:.4g} m/s, beyond the cable speed limit '
+                     f'{limit:g} m/s: scaled down', now)
+        return velocity * (limit / fastest)
 
     @staticmethod
     def _end_time(stamp, now, period):
@@ -290,8 +375,8 @@ class SetpointGenerator:
         """
         counts = np.asarray(counts, dtype=float)
         lengths = (self._pretension - (counts[:-1] - self._zero) / self._sign_cpm)
-        pitch, yaw = self.model.joint_angles(
-            lengths.reshape(self.n, 3) + self.model.straight_lengths())
+        lengths = lengths.reshape(self.n, 3)
+        pitch, yaw = self.model.joint_angles(lengths + self.model.straight_lengths())
         with self._lock:
             if self.loop is not None:
                 if reset_correction:
@@ -303,7 +388,9 @@ class SetpointGenerator:
             self.velocity[:] = 0.0
             self.feed = float(self.feed_scaling.to_position(counts[-1]))
             self.feed_velocity = 0.0
-            self._lengths = lengths.reshape(self.n, 3)
+            self._lengths = lengths
+            # What of the measured lengths no pose explains: sent on top, worked off in steps.
+            self._residual = lengths - self.model.length_changes(pitch, yaw)
             self._joints.segment = self._feed.segment = None
 
     def hold(self):
@@ -343,30 +430,49 @@ class SetpointGenerator:
                 loop.record(now, self.position)
             self._step_feed(now)
             self._last_step = now
-            return self.counts()
+            counts = self._unclipped_counts()
+            clipped = np.clip(counts, self.min_counts, self.max_counts)
+            outside = np.abs(clipped - counts) > 0.5  # beyond the travel, more than rounding
+            if outside[:-1].any():
+                self._report('cable_travel', 'cable target beyond the drive travel: clipped',
+                             now)
+            if outside[-1]:
+                self._report('feed_travel', 'feed target beyond the drive travel: clipped', now)
+            return clipped
+
+    def _unclipped_counts(self):
+        cables = self._zero + self._sign_cpm * (self._pretension - self._lengths.ravel())
+        return np.append(cables, self.feed_scaling.to_counts(self.feed))
 
     def counts(self):
-        """Drive counts of the current setpoint (drive order)."""
-        cables = self._zero + self._sign_cpm * (self._pretension - self._lengths.ravel())
-        feed = self.feed_scaling.to_counts(self.feed)
-        return np.clip(np.append(cables, feed), self.min_counts, self.max_counts)
+        """Drive counts of the current setpoint (drive order), within every drive's travel."""
+        return np.clip(self._unclipped_counts(), self.min_counts, self.max_counts)
 
     def _step_joints(self, now):
         """
         Step the nominal setpoint along the segment and the target (nominal + correction).
 
         The clamps act on the target's step (from the last target to the new one); a shortened
-        step shortens the nominal step and the correction's change by the same fraction.
+        step shortens the nominal step and the correction's change by the same fraction. The
+        residual of a start of motion shrinks by at most half the cable step each period, so
+        the step of fraction 0 (stand still) is always feasible: the bisection never sticks.
         """
         segment = self._joints.segment
+        residual = self._residual
         if segment is None:
             desired = self.position.copy()
             velocity = np.zeros_like(desired)
-            if self.loop is None:
+            if self.loop is None:  # standing: the residual stays until a command moves
                 self.velocity[:] = 0.0
                 return
         else:
             desired, velocity = segment.evaluate(now)
+            pitch, yaw, over = clamp_to_cone(desired[0::2], desired[1::2], self.limits)
+            if np.any(over):  # the cubic between two commands on the cone bulges out of it
+                desired = desired.copy()
+                desired[0::2], desired[1::2] = pitch, yaw
+                self._report('on_limit', 'interpolated setpoint projected onto the joint '
+                             'limit', now)
         start = self.position.copy()
         delta = desired - start
         start_target = start + self.correction
@@ -375,16 +481,25 @@ class SetpointGenerator:
         if not np.any(target_delta) and segment is None:
             self.velocity[:] = 0.0
             return
-        lengths, reason = self._feasible(start_target + target_delta)
+        next_residual = residual
+        if segment is not None and np.any(residual):
+            next_residual = residual - np.clip(residual, -0.5 * self.max_cable_step,
+                                               0.5 * self.max_cable_step)
+        if self._feasible(start_target, next_residual)[1] is not None:
+            next_residual = residual  # working it off would leave the travel: keep it
+        self._residual = next_residual
+        lengths, reason = self._feasible(start_target + target_delta, next_residual)
         if reason is None:
             self.correction = start_target + target_delta - desired
             self.position, self.velocity, self._lengths = desired, velocity, lengths
             return
         low, high = 0.0, 1.0
-        best = self._lengths
+        best, _ = self._feasible(start_target, next_residual)
+        if best is None:
+            best = self._lengths
         for _ in range(12):
             mid = 0.5 * (low + high)
-            candidate, why = self._feasible(start_target + mid * target_delta)
+            candidate, why = self._feasible(start_target + mid * target_delta, next_residual)
             if why is None:
                 low, best = mid, candidate
             else:
@@ -396,13 +511,24 @@ class SetpointGenerator:
         self._report(reason, f'{reason.replace("_", " ")} limit: setpoint step shortened '
                      f'to {100 * low:.0f} %', now)
 
-    def _feasible(self, position):
-        """(length changes, None) if `position` is within every limit, else (None, reason)."""
+    def _feasible(self, position, residual):
+        """
+        (lengths, None) if `position` (+ residual on the cables) is within every limit.
+
+        Else (None, reason). A joint or cable that is outside its limit already (a measured
+        start beyond it) may stay where it is or come back, never go farther out.
+        """
         pitch, yaw = position[0::2], position[1::2]
-        if np.any(bending_of(pitch, yaw) > self.limits + 1e-12):
-            return None, 'joint_limit'
-        lengths = self.model.length_changes(pitch, yaw)
-        if np.any(lengths < self.cable_travel[0]) or np.any(lengths > self.cable_travel[1]):
+        bend = bending_of(pitch, yaw)
+        if np.any(bend > self.limits + 1e-12):
+            current = bending_of(self.position[0::2] + self.correction[0::2],
+                                 self.position[1::2] + self.correction[1::2])
+            if np.any((bend > self.limits + 1e-12) & (bend > current + 1e-12)):
+                return None, 'joint_limit'
+        lengths = self.model.length_changes(pitch, yaw) + residual
+        low = np.minimum(self.cable_travel[0], self._lengths)
+        high = np.maximum(self.cable_travel[1], self._lengths)
+        if np.any(lengths < low) or np.any(lengths > high):
             return None, 'cable_travel'
         if np.max(np.abs(lengths - self._lengths)) > self.max_cable_step:
             return None, 'cable_speed'
@@ -427,6 +553,9 @@ class SetpointGenerator:
         self.clamp_counts[kind] += 1
         self.last_clamp = message
         self.last_clamp_time = now
+        if kind in WARNING_CLAMPS:
+            self.last_warning_time = now
+            self.last_warning = message
 
     # --- zeroing -------------------------------------------------------------------------
     def zero_cables(self, counts):
@@ -443,6 +572,7 @@ class SetpointGenerator:
             if self.loop is not None:
                 self.loop.reset()
             self._lengths = np.zeros((self.n, 3))
+            self._residual = np.zeros((self.n, 3))
             self._joints.segment = None
         return self._zero.copy()
 
@@ -455,8 +585,9 @@ class SetpointGenerator:
                 'feed': self.feed,
                 'clamp_counts': dict(self.clamp_counts),
                 'last_clamp': self.last_clamp,
-                'clamped_recently': (self.last_clamp_time is not None
-                                     and now - self.last_clamp_time < 1.0),
+                'clamped_recently': (self.last_warning_time is not None
+                                     and now - self.last_warning_time < 1.0),
+                'last_warning': self.last_warning,
                 'joint_command_age': (None if self._joints.last_arrival is None
                                       else now - self._joints.last_arrival),
                 'feed_command_age': (None if self._feed.last_arrival is None

@@ -243,7 +243,7 @@ class HardwareBridge(Node):
             level = DiagnosticStatus.OK
         message = snapshot.hold_reason or 'following commands'
         if setpoints['clamped_recently']:
-            message += f'; clamped: {setpoints["last_clamp"]}'
+            message += f'; clamped: {setpoints["last_warning"]}'
         loop = setpoints['closed_loop']
         if loop is not None and loop['at_bound']:
             # The loop cannot remove the error of these channels: say so, never silently.
