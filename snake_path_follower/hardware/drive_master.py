@@ -128,6 +128,13 @@ class DriveMaster:
         self._hold_reason = 'starting'
         self._controlwords = [ol.CW_DISABLE_VOLTAGE] * len(config.drives)
         self._targets = [None] * len(config.drives)
+        # Largest target change per control period of every drive (counts): the speed limits.
+        scalings = generator.scalings
+        self.max_target_step = np.array(
+            [abs(s.counts_per_metre) * config.max_cable_speed * config.control_period
+             for s in scalings] + [abs(generator.feed_scaling.counts_per_metre)
+                                   * config.max_feed_speed * config.control_period])
+        self._ramp_step = np.maximum(np.floor(self.max_target_step), 1.0)
         self._send_errors = 0
         self._last_send_error = ''
         self._last_error_log = 0.0
@@ -419,11 +426,19 @@ class DriveMaster:
             with self._lock:
                 self._fault_reset_armed = False
         motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy
+        settling = ''
+        if motion and not self._motion_was_allowed:
+            settling = self._unsettled(positions)
+            if settling:
+                motion = False
         if motion and not self._motion_was_allowed:
             with self._lock:
                 reset, self._reset_correction = self._reset_correction, False
             try:
-                self.generator.reset_from_counts(positions, reset_correction=reset)
+                # From the targets the drives hold, which their measured positions have
+                # reached (within half a period's step, `_unsettled`): the first new target is
+                # within the per-cycle limit of the last one.
+                self.generator.reset_from_counts(self._targets, reset_correction=reset)
             except ValueError as error:
                 motion = False
                 self._hold_reason = f'measured cable lengths inconsistent: {error}'
@@ -442,6 +457,8 @@ class DriveMaster:
                     f'{n.name} {n.health}' for n in unhealthy[:4])
             elif not all_enabled:
                 self._hold_reason = 'enabling drives'
+            elif settling:
+                self._hold_reason = settling
         self._motion_was_allowed = motion
         frames = []
         for i, drive in enumerate(self.config.drives):
@@ -450,14 +467,24 @@ class DriveMaster:
             if state in (ol.FAULT, ol.FAULT_REACTION_ACTIVE) and not armed:
                 drive_goal = ol.GOAL_DISABLED
             controlword = ol.next_controlword(state, drive_goal, self._controlwords[i])
+            previous = self._targets[i]
             if counts is not None:
                 target = ol.clamp_int32(counts[i])
-            elif state == ol.OPERATION_ENABLED and self._targets[i] is not None:
-                target = self._targets[i]  # hold the last target
+            elif state == ol.OPERATION_ENABLED and previous is not None:
+                target = previous  # hold the last target
+            elif positions[i] is None:
+                target = previous if previous is not None else 0
+            elif previous is None:
+                target = positions[i]
             else:
-                target = positions[i] if positions[i] is not None else 0
-            if state != ol.OPERATION_ENABLED and controlword == ol.CW_ENABLE_OPERATION:
-                target = positions[i] if positions[i] is not None else target
+                # A drive that does not follow its target: the target follows the drive, in
+                # steps within the speed limit (a drive that moved far, or a target left
+                # ahead by a stop, never makes a jump on the bus).
+                step = self._ramp_step[i]
+                target = int(previous + np.clip(positions[i] - previous, -step, step))
+            if state != ol.OPERATION_ENABLED and controlword == ol.CW_ENABLE_OPERATION \
+                    and positions[i] is not None and target != positions[i]:
+                controlword = ol.CW_SWITCH_ON  # enable once the target is where the drive is
             self._controlwords[i] = controlword
             self._targets[i] = target
             frames.append((drive.rpdo_cob_id, ol.DRIVE_RPDO.pack(controlword, target)))
@@ -470,6 +497,20 @@ class DriveMaster:
                     callback(snapshot)
                 except Exception:  # noqa: B902 - a callback must not stop the control loop
                     self.log.exception('health callback failed')
+
+    def _unsettled(self, positions):
+        """Say which drives are still far from the target they hold ('' when none)."""
+        far = []
+        for i, drive in enumerate(self.config.drives):
+            target = self._targets[i]
+            if target is None or positions[i] is None:
+                far.append(f'{drive.name} (no target yet)')
+            elif abs(positions[i] - target) > 0.5 * self.max_target_step[i]:
+                far.append(f'{drive.name} ({positions[i] - target:+d} counts)')
+        if not far:
+            return ''
+        return 'holding: drives settling on their targets: ' + ', '.join(far[:4]) + (
+            f' and {len(far) - 4} more' if len(far) > 4 else '')
 
     def _encoder_angles(self):
         """Measured joint angles and each channel's receive time (planner order, NaN: none)."""

@@ -129,6 +129,7 @@ class HermiteSegment:
 
     The velocities are shaped by `monotone_velocities`; after the end the segment stands at
     p1 (a late next command must not make the setpoint run past the commanded position).
+    The velocity it reports there is v1 for half a duration, then zero (see `evaluate`).
     """
 
     def __init__(self, t0, duration, p0, v0, p1, v1):
@@ -142,7 +143,12 @@ class HermiteSegment:
         """Return (position, velocity) at time t."""
         s = (t - self.t0) / self.duration
         if s >= 1.0:
-            return self.p1.copy(), np.zeros_like(self.p1)
+            # It stands at p1. For half a period after the end, the velocity it arrived with
+            # is kept as the state a slightly late next command starts from (its segment
+            # shapes it again), so the motion goes on without a slow restart; later the state
+            # velocity is zero.
+            arriving = s <= 1.5
+            return self.p1.copy(), (self.v1.copy() if arriving else np.zeros_like(self.p1))
         s = max(s, 0.0)
         h = self.duration
         s2, s3 = s * s, s * s * s
