@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter
 from ros_support import installed_config, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig
+from snake_path_follower.hardware.drive_master import IDLE
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.nodes.hardware_bridge import HardwareBridge
 from std_msgs.msg import String
@@ -250,7 +251,7 @@ def test_command_timeout_holds_and_services(ros, bridges):
     q[2] = 0.05
     publisher.publish(joint_command(ros, q, np.zeros(12)))
     wait_for(lambda: abs(bridge.generator.position[2] - 0.05) < 1e-6, 2.0, what='command done')
-    wait_for(lambda: bridge.master.snapshot().hold_reason == 'no command: holding', 1.0,
+    wait_for(lambda: bridge.master.snapshot().hold_reason == IDLE, 1.0,
              what='hold after command_timeout')
     response = ros.call(Trigger, '/hardware_bridge/quick_stop')
     assert response.success

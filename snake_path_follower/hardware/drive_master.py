@@ -5,8 +5,9 @@ Threads and who owns what:
 - the control thread (this module) is the only one that sends on the bus once the master runs:
   once per SYNC (woken by the drives' TPDOs that answer it) it sends one RPDO (controlword +
   target position) to every drive;
-- the SYNC comes from python-can's periodic send (`network.sync.start`; kernel-timed on
-  SocketCAN), never from a Python loop; the control thread restarts it if it stopped;
+- the SYNC comes from python-can's periodic send (kernel-timed on SocketCAN), never from a
+  Python loop; where python-can's own thread sends it, its send errors come to `_on_sync_error`
+  (counted, the task keeps trying every period) instead of ending the task;
 - canopen's Notifier thread only receives: TPDOs, heartbeats and EMCYs are decoded and handed
   over under `self._lock`; nothing there sends or blocks.
 
@@ -18,9 +19,21 @@ blocking BaseNode402 setters.
 
 Safety: motion (setpoints from the SetpointGenerator) only while the goal is 'enabled', every
 drive reports OPERATION ENABLED and every node is healthy (heartbeat, TPDO fresh, no fault);
-otherwise every enabled drive holds its last target and every other drive is sent its own
-actual position (so that enabling never jumps). A CAN send error (`can.CanError`) is logged and
-the frame retried; the node never crashes on it.
+otherwise every enabled drive holds its last target and every other drive's target follows
+its actual position within the speed limit (so that enabling never jumps). A CAN send error
+(`can.CanError`) is counted and the frame retried; SYNC or RPDO sends failing for two periods
+are a bus fault (ERROR, hold) until they succeed again; the node never crashes on them.
+
+Staleness is judged on the bus's own time: every frame carries its receive timestamp (the
+kernel's on SocketCAN), and a node is stale when the newest frame received from anyone is more
+than the timeout younger than the node's last one. A receive thread that a loaded machine
+holds back delays every frame alike and trips nothing; a real silence of one node among the
+others shows at the timeout. Silence of the whole bus shows once the master's clock is
+`BUS_SILENCE` past the newest frame.
+
+Events (enable, disable, quick stop, drives enabled, hold begins and ends and why, node lost and
+back, fault and clear, bus faults, shutdown) are logged once each, at INFO for operation and
+WARNING/ERROR for faults; a fault that lasts is repeated at most every `REPEAT_LOG` seconds.
 """
 
 from dataclasses import dataclass, field
@@ -41,6 +54,25 @@ from snake_path_follower.hardware.can_bus import master_filters, open_bus
 LOG = logging.getLogger(__name__)
 
 OK, WARN, ERROR = 0, 1, 2
+IDLE = 'idle: no command, holding'  # the normal state between command streams (not a fault)
+BUS_SILENCE = 0.2  # s without any frame at all (by the master's clock): every node is stale
+REPEAT_LOG = 10.0  # s between log lines of a fault that lasts
+FAILING_CYCLES = 2  # control periods of failing SYNC/RPDO sends that make a bus fault
+
+
+class _QuietCyclicSendErrors(logging.Filter):
+    """Drop python-can's traceback of a failed periodic send the master counts itself."""
+
+    def filter(self, record):  # noqa: A003 - logging.Filter's own method name
+        return not (record.exc_info and isinstance(record.exc_info[1], can.CanError)
+                    or isinstance(record.msg, can.CanError))
+
+
+def _quiet_cyclic_send_errors():
+    """Install the filter on python-can's periodic-send logger (once per process)."""
+    logger = logging.getLogger('can.bcm')
+    if not any(isinstance(f, _QuietCyclicSendErrors) for f in logger.filters):
+        logger.addFilter(_QuietCyclicSendErrors())
 
 
 @dataclass
@@ -90,6 +122,11 @@ class Snapshot:
     last_send_error: str
     late_cycles: int
     setpoints: dict = field(default_factory=dict)
+    bus_faults: list = field(default_factory=list)  # 'SYNC send failing: ...', ...
+    sync_errors: int = 0
+    rpdo_errors: int = 0
+    largest_receive_delay: float = 0.0  # s, frame receive time to its processing
+    largest_frame_gap: float = 0.0  # s, between a node's consecutive heartbeats (bus time)
 
 
 class DriveMaster:
@@ -137,9 +174,24 @@ class DriveMaster:
         self._ramp_step = np.maximum(np.floor(self.max_target_step), 1.0)
         self._send_errors = 0
         self._last_send_error = ''
-        self._last_error_log = 0.0
         self._started_at = None
         self._sync_running = False
+        self._sync_task = None
+        self._sync_errors = 0
+        self._sync_error_time = None
+        self._rpdo_errors = 0
+        self._rpdo_failing = 0  # consecutive cycles with an RPDO that could not be sent
+        self._bus_faults = []
+        self._logged = {}  # event key -> time it was last logged (faults that last)
+        self._last_hold_reason = None
+        self._last_goal = None
+        # Frame times: the bus's receive timestamps where the master runs on the real clock
+        # (see the module docstring); a test's simulated clock times frames as they are seen.
+        self._bus_time = clock is time.monotonic
+        self._newest_frame = None
+        self._newest_seen = None
+        self.largest_receive_delay = 0.0
+        self.largest_frame_gap = 0.0
         self._health_callbacks = []
         self._encoder_sign = np.asarray(config.encoder_directions, dtype=float)
         self._encoder_zero = np.asarray(config.encoder_zero_offsets, dtype=float)
@@ -209,9 +261,12 @@ class DriveMaster:
                                               ol.DRIVE_RPDO.pack(ol.CW_SHUTDOWN, target))
                 except (can.CanError, RuntimeError):
                     pass
+            self.log.info('shutdown: every drive sent SHUTDOWN (power stage off); SYNC and '
+                          'the control cycle stopped')
         if self.network is not None:
             try:
-                self.network.sync.stop()
+                if self._sync_task is not None:
+                    self._sync_task.stop()
             except Exception:  # noqa: B902 - a stopped task may raise on stop; shutting down
                 pass
             if self._own_bus:
@@ -227,12 +282,29 @@ class DriveMaster:
             self._goal = ol.GOAL_ENABLED if on else ol.GOAL_DISABLED
             self._fault_reset_armed = bool(on)
             self._reset_correction = True
+        self.log.info('enable: fault reset and enable every drive' if on
+                      else 'disable: every drive to READY TO SWITCH ON (power stage off)')
 
     def quick_stop(self):
         """Quick stop every drive; they end in SWITCH ON DISABLED (enable again to move)."""
         with self._lock:
             self._goal = ol.GOAL_QUICK_STOP
             self._fault_reset_armed = False
+        self.log.warning('quick stop: every drive stops and ends in SWITCH ON DISABLED')
+
+    def motion_blockers(self):
+        """Return what keeps the drives from moving now ('' when motion is allowed)."""
+        snapshot = self.snapshot()
+        if snapshot.motion_allowed:
+            return ''
+        reasons = [f'{n.name}: {n.message}' for n in snapshot.nodes if n.health != 'ok']
+        reasons += snapshot.bus_faults
+        not_enabled = [f'{d.name}={s}' for d, s in zip(self.config.drives, snapshot.drive_state)
+                       if s != ol.OPERATION_ENABLED]
+        if not_enabled:
+            reasons.append('not enabled: ' + ', '.join(not_enabled[:4]) + (
+                f' and {len(not_enabled) - 4} more' if len(not_enabled) > 4 else ''))
+        return '; '.join(reasons) or snapshot.hold_reason or 'starting'
 
     def zero(self):
         """Re-zero cable drives and encoders at the current (straight) pose; returns offsets."""
@@ -306,17 +378,38 @@ class DriveMaster:
 
     # --- Notifier thread: receive only ----------------------------------------------------
     def _subscribe(self, node_id, tpdo_cob_id, status, on_tpdo):
-        self.network.subscribe(tpdo_cob_id, lambda _id, data, _t: on_tpdo(status, data))
+        self.network.subscribe(tpdo_cob_id, lambda _id, data, t: on_tpdo(status, data, t))
         self.network.subscribe(ol.HEARTBEAT_BASE + node_id,
-                               lambda _id, data, _t: self._on_heartbeat(status, data))
+                               lambda _id, data, t: self._on_heartbeat(status, data, t))
         self.network.subscribe(ol.EMCY_BASE + node_id,
-                               lambda _id, data, _t: self._on_emcy(status, data))
+                               lambda _id, data, t: self._on_emcy(status, data, t))
 
-    def _on_drive_tpdo(self, status, data):
+    def _frame_time(self, timestamp):
+        """
+        Receive time of a frame on the master's clock (see the module docstring).
+
+        The bus stamps frames on the wall clock; the offset to the monotonic clock is taken
+        now. A stamp that is missing, in the future or over a second old (a bus without
+        timestamps, a clock step) is replaced by the time the frame is seen.
+        """
+        seen = self._clock()
+        when = seen
+        if self._bus_time and timestamp:
+            stamped = timestamp - (time.time() - seen)
+            if seen - 1.0 <= stamped <= seen + 0.001:
+                when = min(stamped, seen)
+        with self._lock:
+            self.largest_receive_delay = max(self.largest_receive_delay, seen - when)
+            if self._newest_frame is None or when > self._newest_frame:
+                self._newest_frame = when
+            self._newest_seen = seen
+        return when
+
+    def _on_drive_tpdo(self, status, data, timestamp=None):
         if len(data) < ol.DRIVE_TPDO.size:
             return
         statusword, position = ol.DRIVE_TPDO.unpack_from(data)
-        now = self._clock()
+        now = self._frame_time(timestamp)
         with self._lock:
             status.previous_position, status.previous_pdo_time = status.position, status.pdo_time
             status.statusword, status.position, status.pdo_time = statusword, position, now
@@ -325,46 +418,70 @@ class DriveMaster:
                 self._answered += 1
                 self._answers.notify()
 
-    def _on_encoder_tpdo(self, status, data):
+    def _on_encoder_tpdo(self, status, data, timestamp=None):
         if len(data) < ol.ENCODER_TPDO.size:
             return
         pitch, yaw = ol.ENCODER_TPDO.unpack_from(data)
-        now = self._clock()
+        now = self._frame_time(timestamp)
         with self._lock:
             status.previous_pitch, status.previous_yaw = status.pitch, status.yaw
             status.previous_pdo_time = status.pdo_time
             status.pitch, status.yaw, status.pdo_time = pitch, yaw, now
 
-    def _on_heartbeat(self, status, data):
+    def _on_heartbeat(self, status, data, timestamp=None):
         if not data:
             return
+        now = self._frame_time(timestamp)
         with self._lock:
-            status.heartbeat_time = self._clock()
+            if status.heartbeat_time is not None and status.nmt_state is not None:
+                self.largest_frame_gap = max(self.largest_frame_gap,
+                                             now - status.heartbeat_time)
+            status.heartbeat_time = now
             status.nmt_state = data[0] & 0x7F
 
-    def _on_emcy(self, status, data):
+    def _on_emcy(self, status, data, timestamp=None):
         if len(data) < 3:
             return
         code, = struct.unpack_from('<H', data)
+        now = self._frame_time(timestamp)
         with self._lock:
             status.emcy_code = code
-            status.emcy_time = self._clock()
+            status.emcy_time = now
 
     # --- control thread ------------------------------------------------------------------
     def _start_sync(self):
-        self.network.sync.start(self.config.control_period)
+        """
+        SYNC by python-can's periodic sender (the kernel's BCM on SocketCAN).
+
+        Where python-can sends it from a thread of its own, that thread ends at the first send
+        error unless it has an `on_error`: the master's counts the error and keeps it going.
+        """
+        message = can.Message(arbitration_id=ol.SYNC_COB_ID, data=b'', is_extended_id=False)
+        task = self._bus.send_periodic(message, self.config.control_period)
+        if hasattr(task, 'on_error'):
+            task.on_error = self._on_sync_error
+            _quiet_cyclic_send_errors()
+        self._sync_task = task
         self._sync_running = True
 
+    def _on_sync_error(self, error):
+        """python-can's SYNC thread met a send error: count it, keep sending (True)."""
+        with self._lock:
+            self._sync_errors += 1
+            self._send_errors += 1
+            self._last_send_error = f'SYNC: {error}'
+            self._sync_error_time = self._clock()
+        return True
+
     def _check_sync(self):
-        if not self._sync_producer:
+        if not self._sync_producer or self._sync_task is None:
             return
-        task = getattr(self.network.sync._task, '_task', None)
-        stopped = getattr(task, 'stopped', False)
-        if stopped:
+        if getattr(self._sync_task, 'stopped', False):  # ended anyway: start it again
             self._sync_running = False
             try:
                 self._start_sync()
-                self.log.warning('SYNC producer had stopped (send error); restarted')
+                self._log_event('sync restart', logging.WARNING,
+                                'SYNC producer had stopped; restarted')
             except can.CanError as error:
                 self._send_error(f'SYNC restart: {error}')
 
@@ -414,6 +531,7 @@ class DriveMaster:
     def _cycle(self, now):
         self.cycles += 1
         changed = self._update_health(now)
+        changed = self._update_bus_faults(now) or changed
         with self._lock:
             goal = self._goal
             armed = self._fault_reset_armed
@@ -421,11 +539,16 @@ class DriveMaster:
                       for d in self.drives]
             positions = [d.position for d in self.drives]
             unhealthy = [n for n in self.drives + self.encoders if n.health != 'ok']
+            bus_faults = list(self._bus_faults)
         all_enabled = all(s == ol.OPERATION_ENABLED for s in states)
+        if (goal, all_enabled) != self._last_goal:
+            if goal == ol.GOAL_ENABLED and all_enabled:
+                self.log.info('all %d drives OPERATION ENABLED', len(states))
+            self._last_goal = (goal, all_enabled)
         if not any(s in (ol.FAULT, ol.FAULT_REACTION_ACTIVE) for s in states) and all_enabled:
             with self._lock:
                 self._fault_reset_armed = False
-        motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy
+        motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy and not bus_faults
         settling = ''
         if motion and not self._motion_was_allowed:
             settling = self._unsettled(positions)
@@ -445,13 +568,14 @@ class DriveMaster:
         if motion:
             encoders = self._encoder_angles() if self.generator.loop is not None else None
             counts = self.generator.step(self._setpoint_time(now), encoders)
-            self._hold_reason = ('no command: holding' if self.generator.command_timed_out(now)
-                                 else '')
+            self._hold_reason = (IDLE if self.generator.command_timed_out(now) else '')
         else:
             self.generator.hold()
             counts = None
             if goal != ol.GOAL_ENABLED:
                 self._hold_reason = f'drives {goal}'
+            elif bus_faults:
+                self._hold_reason = 'holding: ' + bus_faults[0]
             elif unhealthy:
                 self._hold_reason = 'holding: ' + ', '.join(
                     f'{n.name} {n.health}' for n in unhealthy[:4])
@@ -460,6 +584,10 @@ class DriveMaster:
             elif settling:
                 self._hold_reason = settling
         self._motion_was_allowed = motion
+        if self._hold_reason != self._last_hold_reason:
+            changed = True
+            self._log_hold(self._last_hold_reason, self._hold_reason)
+            self._last_hold_reason = self._hold_reason
         frames = []
         for i, drive in enumerate(self.config.drives):
             state = states[i]
@@ -497,6 +625,16 @@ class DriveMaster:
                     callback(snapshot)
                 except Exception:  # noqa: B902 - a callback must not stop the control loop
                     self.log.exception('health callback failed')
+
+    def _log_hold(self, before, reason):
+        """Hold begins, changes or ends: one INFO line (the faults behind it log their own)."""
+        if reason == '':
+            self.log.info('following commands' + (f' (was: {before})' if before else ''))
+        elif reason == IDLE:
+            self.log.info('%s', reason)
+        else:
+            self.log.info('%s', reason if reason.startswith('holding') else
+                          f'holding: {reason}')
 
     def _unsettled(self, positions):
         """Say which drives are still far from the target they hold ('' when none)."""
@@ -552,11 +690,16 @@ class DriveMaster:
                 self.network.send_message(cob_id, data)
             except can.CanError as error:
                 failed.append((cob_id, data, error))
+        lost = []
         for cob_id, data, _ in failed:  # one retry in this cycle; the next cycle sends anew
             try:
                 self.network.send_message(cob_id, data)
             except can.CanError as error:
-                self._send_error(f'RPDO 0x{cob_id:03X}: {error}')
+                lost.append(cob_id)
+                self._send_error(f'RPDO 0x{cob_id:03X}: {error}', log=False)
+        with self._lock:
+            self._rpdo_errors += len(lost)
+            self._rpdo_failing = self._rpdo_failing + 1 if lost else 0
 
     def _send_retrying(self, cob_id, data, attempts=5):
         for attempt in range(attempts):
@@ -568,13 +711,52 @@ class DriveMaster:
                 time.sleep(0.01 * (attempt + 1))
         return False
 
-    def _send_error(self, text):
-        self._send_errors += 1
-        self._last_send_error = text
+    def _send_error(self, text, log=True):
+        with self._lock:
+            self._send_errors += 1
+            self._last_send_error = text
+        if log:
+            self._log_event('send error', logging.ERROR, 'CAN send failed (%d so far, '
+                            'retrying): %s', self._send_errors, text)
+
+    def _log_event(self, key, level, message, *args):
+        """Log an event; a key logged before is repeated only after REPEAT_LOG seconds."""
         now = self._clock()
-        if now - self._last_error_log > 1.0:
-            self._last_error_log = now
-            self.log.error('CAN send failed (%d so far, retrying): %s', self._send_errors, text)
+        last = self._logged.get(key)
+        if last is not None and now - last < REPEAT_LOG:
+            return
+        self._logged[key] = now
+        {logging.INFO: self.log.info, logging.WARNING: self.log.warning}.get(
+            level, self.log.error)(message, *args)
+
+    def _end_event(self, key, message, *args):
+        """Say once, at INFO, that the fault logged under `key` is over."""
+        if self._logged.pop(key, None) is not None:
+            self.log.info(message, *args)
+
+    def _update_bus_faults(self, now):
+        """SYNC or RPDO sends failing for FAILING_CYCLES periods: a bus fault (hold)."""
+        period = self.config.control_period
+        faults = []
+        with self._lock:
+            sync_error = self._sync_error_time
+            rpdo_failing = self._rpdo_failing
+            last = self._last_send_error
+        if sync_error is not None and now - sync_error <= FAILING_CYCLES * period:
+            faults.append(f'SYNC send failing ({self._sync_errors} errors; bus off or '
+                          f'transmit queue full?): {last}')
+        if rpdo_failing >= FAILING_CYCLES:
+            faults.append(f'RPDO sends failing for {rpdo_failing} cycles ({self._rpdo_errors} '
+                          f'lost; bus off or transmit queue full?): {last}')
+        if faults:
+            self._log_event('bus fault', logging.ERROR, 'CAN bus fault, holding every drive: '
+                            '%s', '; '.join(faults))
+        elif self._bus_faults:
+            self._end_event('bus fault', 'CAN sends succeed again')
+        changed = bool(faults) != bool(self._bus_faults)
+        with self._lock:
+            self._bus_faults = faults
+        return changed
 
     def _update_health(self, now):
         """
@@ -592,7 +774,12 @@ class DriveMaster:
         grace = self._started_at is not None and now - self._started_at < max(
             c.heartbeat_timeout, c.encoder_timeout, c.drive_timeout) + 0.05
         changed = False
+        events = []
         with self._lock:
+            reference = now  # "now" on the frames' time line (module docstring)
+            if self._bus_time and self._newest_frame is not None \
+                    and now - self._newest_seen <= BUS_SILENCE:
+                reference = self._newest_frame
             for node in self.drives + self.encoders:
                 pdo_timeout = c.drive_timeout if node.kind == 'drive' else c.encoder_timeout
                 state = (ol.decode_state(node.statusword)
@@ -602,14 +789,14 @@ class DriveMaster:
                 elif state in (ol.FAULT, ol.FAULT_REACTION_ACTIVE):
                     health, level = 'fault', ERROR
                     message = f'fault: {state}, EMCY 0x{node.emcy_code:04X}'
-                elif node.emcy_code & 0xFF00 and node.kind == 'encoder':
+                elif node.emcy_code:  # an active error (EMCY 0x0000 = error reset)
                     health, level = 'fault', ERROR
                     message = f'fault: EMCY 0x{node.emcy_code:04X}'
-                elif node.heartbeat_time is None or now - node.heartbeat_time > \
+                elif node.heartbeat_time is None or reference - node.heartbeat_time > \
                         c.heartbeat_timeout:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for heartbeat' if grace else 'stale: heartbeat lost'
-                elif node.pdo_time is None or now - node.pdo_time > pdo_timeout:
+                elif node.pdo_time is None or reference - node.pdo_time > pdo_timeout:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for TPDO' if grace else 'stale: no TPDO'
                 elif node.nmt_state != ol.NMT_STATE_OPERATIONAL and not grace:
@@ -623,7 +810,33 @@ class DriveMaster:
                 if health != node.health or level != node.level:
                     changed = True
                 node.health, node.level, node.message = health, level, message
+                events.append((node, health, message))
+        self._log_node_events(events)
         return changed
+
+    def _log_node_events(self, events):
+        """
+        Log nodes lost and back, one line per cause and cycle (outside the lock).
+
+        A fault is logged once (again after REPEAT_LOG while it lasts); nodes that fail alike
+        in one cycle (a SYNC that stopped silences every TPDO) share a line.
+        """
+        now = self._clock()
+        lost, back = {}, {}
+        for node, health, message in events:
+            key = f'node {node.node_id}'
+            label = f'{node.name} (node {node.node_id})'
+            if health != 'ok':
+                last = self._logged.get(key)
+                if last is None or now - last >= REPEAT_LOG:
+                    self._logged[key] = now
+                    lost.setdefault(message, []).append(label)
+            elif self._logged.pop(key, None) is not None:
+                back.setdefault(message, []).append(label)
+        for message, labels in lost.items():
+            self.log.error('%s %s: holding every drive', _listed(labels), message)
+        for message, labels in back.items():
+            self.log.info('%s back: %s', _listed(labels), message)
 
     # --- snapshots -----------------------------------------------------------------------
     def snapshot(self):
@@ -655,6 +868,9 @@ class DriveMaster:
                        and now - feed_drive.pdo_time <= self.config.drive_timeout else None)
             zero, sign = self._encoder_zero.copy(), self._encoder_sign
             times = [e.pdo_time for e in self.encoders if e.pdo_time is not None]
+            bus_faults = list(self._bus_faults)
+            sync_errors, rpdo_errors = self._sync_errors, self._rpdo_errors
+            receive_delay, frame_gap = self.largest_receive_delay, self.largest_frame_gap
         scale = 1.0 / self.config.encoder_counts_per_rad
         joints = sign * (raw - zero) * scale
         with np.errstate(invalid='ignore', divide='ignore'):
@@ -675,7 +891,16 @@ class DriveMaster:
             sync_running=self._sync_running,
             send_errors=self._send_errors, last_send_error=self._last_send_error,
             late_cycles=self.late_cycles,
-            setpoints=self.generator.status(now))
+            setpoints=self.generator.status(now), bus_faults=bus_faults,
+            sync_errors=sync_errors, rpdo_errors=rpdo_errors,
+            largest_receive_delay=receive_delay, largest_frame_gap=frame_gap)
+
+
+def _listed(labels, most=6):
+    """Return 'a, b and 3 more' for log lines about many nodes."""
+    if len(labels) <= most:
+        return ', '.join(labels)
+    return ', '.join(labels[:most]) + f' and {len(labels) - most} more'
 
 
 def _sample_interval(received_gap, period):

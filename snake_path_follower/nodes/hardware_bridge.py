@@ -30,7 +30,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import ConfigError
-from snake_path_follower.hardware.drive_master import DriveMaster
+from snake_path_follower.hardware.drive_master import DriveMaster, IDLE
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
 from snake_path_follower.nodes.bus_parameters import declare_bus_config
@@ -38,6 +38,7 @@ from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import SetBool, Trigger
 
 NODE_NAME = 'hardware_bridge'
+ENABLE_WAIT = 2.0  # s that ~/enable waits for motion to become possible
 
 
 class _Log:
@@ -157,22 +158,36 @@ class HardwareBridge(Node):
 
     # --- services ------------------------------------------------------------------------
     def _on_enable(self, request, response):
+        """
+        Answer success only when what was asked for holds, else say what is in the way.
+
+        Enable: once motion is possible (every drive enabled, every node healthy, no bus
+        fault); otherwise, after `ENABLE_WAIT`, what still blocks it. Disable: once no drive
+        is OPERATION ENABLED.
+        """
         self.master.enable(request.data)
-        wanted = 'OPERATION ENABLED' if request.data else None
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + ENABLE_WAIT
         while time.monotonic() < deadline:
-            states = self.master.snapshot().drive_state
-            if (wanted and all(s == wanted for s in states)) or (
-                    not wanted and all(s != 'OPERATION ENABLED' for s in states)):
+            snapshot = self.master.snapshot()
+            if request.data and snapshot.motion_allowed:
                 response.success = True
-                response.message = 'drives enabled' if request.data else 'drives disabled'
+                response.message = 'drives enabled; motion possible'
+                return response
+            if not request.data and all(s != 'OPERATION ENABLED'
+                                        for s in snapshot.drive_state):
+                response.success = True
+                response.message = 'drives disabled'
                 return response
             time.sleep(0.01)
         response.success = False
-        states = self.master.snapshot().drive_state
-        response.message = ('timed out; drive states: ' + ', '.join(
-            f'{d.name}={s}' for d, s in zip(self.config.drives, states)
-            if (s != wanted if wanted else s == 'OPERATION ENABLED')))
+        if request.data:
+            response.message = ('enable requested, but motion is not possible: '
+                                + self.master.motion_blockers())
+        else:
+            states = self.master.snapshot().drive_state
+            response.message = ('timed out; still enabled: ' + ', '.join(
+                d.name for d, s in zip(self.config.drives, states) if s == 'OPERATION ENABLED'))
+        self.get_logger().warning(f'~/enable: {response.message}')
         return response
 
     def _on_quick_stop(self, request, response):
@@ -234,13 +249,13 @@ class HardwareBridge(Node):
         unhealthy = [n for n in snapshot.nodes if n.health != 'ok']
         with self._lock:
             rejected, last_rejection = self._rejected, self._last_rejection
-        if unhealthy or snapshot.send_errors and not snapshot.sync_running:
+        if unhealthy or snapshot.bus_faults:
             level = DiagnosticStatus.ERROR
-        elif not snapshot.motion_allowed or snapshot.hold_reason or setpoints[
-                'clamped_recently']:
+        elif not snapshot.motion_allowed or snapshot.hold_reason not in ('', IDLE) or \
+                setpoints['clamped_recently']:
             level = DiagnosticStatus.WARN
         else:
-            level = DiagnosticStatus.OK
+            level = DiagnosticStatus.OK  # following commands, or idle without any
         message = snapshot.hold_reason or 'following commands'
         if setpoints['clamped_recently']:
             message += f'; clamped: {setpoints["last_warning"]}'
@@ -255,8 +270,13 @@ class HardwareBridge(Node):
             'motion_allowed': str(snapshot.motion_allowed).lower(),
             'hold_reason': snapshot.hold_reason,
             'unhealthy_nodes': ', '.join(f'{n.name}: {n.message}' for n in unhealthy),
+            'bus_faults': '; '.join(snapshot.bus_faults),
             'send_errors': str(snapshot.send_errors),
+            'sync_send_errors': str(snapshot.sync_errors),
+            'rpdo_send_errors': str(snapshot.rpdo_errors),
             'last_send_error': snapshot.last_send_error,
+            'largest_receive_delay_ms': f'{snapshot.largest_receive_delay * 1e3:.1f}',
+            'largest_heartbeat_gap_ms': f'{snapshot.largest_frame_gap * 1e3:.1f}',
             'sync_running': str(snapshot.sync_running).lower(),
             'late_control_cycles': str(snapshot.late_cycles),
             'rejected_commands': str(rejected),

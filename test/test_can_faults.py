@@ -1,0 +1,209 @@
+"""
+The fault table of the bridge, row by row, on the CAN protocol (doc/hardware_bridge.md).
+
+Each row: the fault starts while commands stream; the master reports the node (or the bus)
+and the cause within two 50 ms periods (timed on the SteppedRig's simulated clock, so a slow
+machine does not change the answer), holds every drive (no target changes), logs it once,
+stays in the fault while the cause lasts, and clears (motion possible again) only once the
+cause is gone. SYNC send errors need the master's own SYNC producer: that row runs in real
+time (Rig) with generous bounds.
+"""
+
+import logging
+import math
+import struct
+
+import can
+from can.interfaces.virtual import VirtualBus
+from can_rig import FlakyBus, Rig, SteppedRig
+import numpy as np
+import pytest
+from ros_support import wait_for
+from snake_path_follower.hardware import object_layout as ol
+
+DETECTION = 0.1  # s: two 50 ms heartbeat / encoder periods
+
+
+class FailingRpdoBus(VirtualBus):
+    """Sends of the master's RPDOs fail (transmit queue full) while `failing` is set."""
+
+    failing = False
+
+    def send(self, msg, timeout=None):
+        if self.failing and msg.arbitration_id & 0x780 == ol.RPDO1_BASE:
+            raise can.CanOperationError('Transmit buffer full (simulated)', 105)
+        super().send(msg, timeout)
+
+
+class FailingSyncBus(VirtualBus):
+    """Sends of SYNC fail while `failing` is set (the master's periodic SYNC task)."""
+
+    failing = False
+
+    def send(self, msg, timeout=None):
+        if self.failing and msg.arbitration_id == ol.SYNC_COB_ID:
+            raise can.CanOperationError('Transmit buffer full (simulated)', 105)
+        super().send(msg, timeout)
+
+
+class DroppingBus(VirtualBus):
+    """The master's receive side loses one drive's TPDO (COB-ID 0x18C) while `dropping`."""
+
+    dropping = False
+
+    def _recv_internal(self, timeout):
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None and self.dropping and msg.arbitration_id == ol.TPDO1_BASE + 12:
+            return None, filtered
+        return msg, filtered
+
+
+def _emcy(rig, node_id, code):
+    rig._sync_bus.send(can.Message(arbitration_id=ol.EMCY_BASE + node_id,
+                                   data=struct.pack('<HB5s', code, 1 if code else 0, b''),
+                                   is_extended_id=False))
+
+
+def _command(rig, k):
+    q = np.zeros(12)
+    q[0] = 0.1 * math.sin(0.05 * k)
+    rig.generator.command_joints(q, np.zeros(12), now=rig.sim())
+
+
+def _targets(rig):
+    return [struct.unpack('<Hl', rig.recorder.of(d.rpdo_cob_id)[-1][1])[1]
+            for d in rig.config.drives]
+
+
+def _fault_message(rig, node_id):
+    snapshot = rig.master.snapshot()
+    if node_id is None:
+        return '; '.join(snapshot.bus_faults)
+    node = next(n for n in snapshot.nodes if n.node_id == node_id)
+    return node.message if node.health != 'ok' else ''
+
+
+# name, node id (None: the bus), cause, cure, expected message, how it clears
+ROWS = {
+    'lost heartbeat': (7, lambda r: r.mock.stop_heartbeat(7), lambda r: r.mock.restore(7),
+                       'heartbeat lost'),
+    'silent encoder': (34, lambda r: r.mock.silence_encoder(34), lambda r: r.mock.restore(34),
+                       'no TPDO'),
+    'EMCY from a drive': (5, lambda r: _emcy(r, 5, 0x4310), lambda r: _emcy(r, 5, 0),
+                          'EMCY 0x4310'),
+    'EMCY from an encoder module': (33, lambda r: _emcy(r, 33, 0x5000),
+                                    lambda r: _emcy(r, 33, 0), 'EMCY 0x5000'),
+    'drive FAULT': (19, lambda r: r.mock.inject_fault(19, 0x2310),
+                    lambda r: r.master.enable(True), 'FAULT'),
+    'TPDO silence': (12, lambda r: setattr(DroppingBus, 'dropping', True),
+                     lambda r: setattr(DroppingBus, 'dropping', False), 'no TPDO'),
+    'RPDO send errors': (None, lambda r: setattr(FailingRpdoBus, 'failing', True),
+                         lambda r: setattr(FailingRpdoBus, 'failing', False),
+                         'RPDO sends failing'),
+    'bus off': (None, lambda r: setattr(FlakyBus, 'failing', True),
+                lambda r: setattr(FlakyBus, 'failing', False), 'RPDO sends failing'),
+}
+
+
+@pytest.mark.parametrize('row', list(ROWS))
+def test_fault_table_row(row, caplog):
+    node_id, cause, cure, expected = ROWS[row]
+    bus_class = {'RPDO send errors': FailingRpdoBus, 'bus off': FlakyBus,
+                 'TPDO silence': DroppingBus}.get(row, VirtualBus)
+    rig = SteppedRig(bus_class=bus_class)
+    caplog.set_level(logging.INFO, logger='snake_path_follower.hardware.drive_master')
+    try:
+        rig.sync(20)
+        rig.enable()
+        for k in range(20):
+            _command(rig, k)
+            rig.sync()
+        assert rig.enabled()
+        sending = node_id is not None
+        caplog.clear()
+        injected = rig.sim()
+        cause(rig)
+        for k in range(int(round(DETECTION / rig.period)) + 1):
+            if _fault_message(rig, node_id):
+                break
+            _command(rig, k)
+            rig.sync(answered=sending)
+        detected = rig.sim() - injected
+        message = _fault_message(rig, node_id)
+        assert expected in message, f'{row}: {message!r} after {detected * 1e3:.0f} ms'
+        print(f'{row}: detected after {detected * 1e3:.0f} ms of bus time: {message}')
+        assert detected <= DETECTION + 1e-9
+        assert not rig.master.snapshot().motion_allowed
+        if sending:  # every drive holds: no target changes while commands keep coming
+            rig.sync()
+            held = _targets(rig)
+            for k in range(30):
+                _command(rig, k)
+                rig.sync()
+            enabled = [i for i, s in enumerate(rig.master.snapshot().drive_state)
+                       if s == ol.OPERATION_ENABLED]
+            now = _targets(rig)
+            assert all(now[i] == held[i] for i in enabled)
+        else:
+            rig.sync(30, answered=False)
+        assert expected in _fault_message(rig, node_id), 'the fault lasts while its cause does'
+        assert not rig.master.snapshot().motion_allowed
+        lines = [r for r in caplog.records if r.levelno >= logging.ERROR]
+        assert len(lines) == 1, [r.getMessage() for r in lines]  # logged once
+        name = (f'(node {node_id})' if node_id is not None else 'CAN bus fault')
+        assert name in lines[0].getMessage()
+        cure(rig)
+        rig.sync_until(rig.enabled, 50, f'{row}: motion possible again after the cure')
+        assert not _fault_message(rig, node_id)
+        info = [r.getMessage() for r in caplog.records if r.levelno == logging.INFO]
+        assert any('back' in m or 'succeed again' in m for m in info), info
+    finally:
+        FailingRpdoBus.failing = FlakyBus.failing = DroppingBus.dropping = False
+        rig.close()
+
+
+def test_an_encoder_emcy_blocks_motion_until_the_encoder_clears_it_and_enable_says_so():
+    rig = SteppedRig()
+    try:
+        rig.sync(20)
+        rig.enable()
+        _emcy(rig, 33, 0x5000)
+        rig.sync(3)
+        rig.master.enable(True)  # a fault reset cannot clear an encoder module's error
+        rig.sync(20)
+        assert not rig.enabled()
+        assert 'joint_1: fault: EMCY 0x5000' in rig.master.motion_blockers()
+        _emcy(rig, 33, 0)
+        rig.sync_until(rig.enabled, 10, 'motion after the encoder cleared its EMCY')
+        assert rig.master.motion_blockers() == ''
+    finally:
+        rig.close()
+
+
+@pytest.mark.filterwarnings('ignore::pytest.PytestUnhandledThreadExceptionWarning')
+def test_sync_send_errors_are_counted_reported_and_logged_once(caplog):
+    rig = Rig(bus_class=FailingSyncBus)
+    caplog.set_level(logging.INFO)
+    try:
+        rig.master.enable(True)
+        wait_for(rig.enabled, 10.0, what='enabled')
+        caplog.clear()
+        FailingSyncBus.failing = True
+        wait_for(lambda: rig.master.snapshot().sync_errors > 50, 10.0,
+                 what='SYNC send errors counted')
+        snapshot = rig.master.snapshot()
+        assert any('SYNC send failing' in f for f in snapshot.bus_faults)
+        assert not snapshot.motion_allowed
+        errors = [r for r in caplog.records if r.levelno >= logging.ERROR
+                  and r.name.startswith('snake_path_follower')]
+        # the bus fault, and the TPDOs that stop without SYNC, all in one line
+        assert len(errors) <= 2, [r.getMessage() for r in errors]
+        assert not [r for r in caplog.records if r.name.startswith('can')
+                    and r.levelno >= logging.ERROR], 'python-can tracebacks every period'
+        assert not [r for r in caplog.records if 'restarted' in r.getMessage()]
+        FailingSyncBus.failing = False
+        wait_for(rig.enabled, 10.0, what='motion possible again after the errors')
+        assert not rig.master.snapshot().bus_faults
+    finally:
+        FailingSyncBus.failing = False
+        rig.close()
