@@ -1,0 +1,114 @@
+"""
+The fault table and the event log as a user sees them: the installed executables in mock mode.
+
+mock_robot and hardware_bridge run as two processes on a udp_multicast bus (config/mock.yaml);
+faults come in by the `mock_robot/inject` topic, as an operator would inject them. What is
+judged is what ROS shows (diagnostics, ~/enable's answers) and what the bridge logs; the timing
+of the detection is the CAN tests' (test_can_faults.py), here only that it comes promptly.
+"""
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import pytest
+from ros_support import installed_config, NodeProcess, private_bus, wait_for
+from std_msgs.msg import String
+from std_srvs.srv import SetBool, Trigger
+
+BRIDGE = 'hardware_bridge: bridge'
+
+
+def _status(msg, name):
+    return next((s for s in msg.status if s.name == name), None)
+
+
+def _latest(recording, name):
+    for msg in reversed(recording.messages):
+        item = _status(msg, name)
+        if item is not None:
+            return item
+    return None
+
+
+def _values(item):
+    return {kv.key: kv.value for kv in item.values}
+
+
+@pytest.fixture
+def robot_and_bridge(ros):
+    bus = private_bus()
+    with NodeProcess('mock_robot', [installed_config('mock.yaml')], bus) as robot, \
+            NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
+                                            installed_config('mock.yaml')], bus) as bridge:
+        diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+        wait_for(lambda: (lambda s: s is not None and _values(s)['motion_allowed'] == 'true')(
+            _latest(diagnostics, BRIDGE)), 30.0,
+            what=f'bridge enabled\n{bridge.output()}\n{robot.output()}')
+        inject = ros.publisher(String, 'mock_robot/inject')
+        ros.wait_for_subscribers(inject)
+        yield robot, bridge, diagnostics, inject
+
+
+def test_idle_is_ok_and_diagnostics_come_at_most_twice_a_second(ros, robot_and_bridge):
+    _, bridge, diagnostics, _ = robot_and_bridge
+    time.sleep(1.0)  # past the start-up changes
+    count = len(diagnostics)
+    start = time.monotonic()
+    time.sleep(4.0)
+    elapsed = time.monotonic() - start
+    bridge_statuses = [_status(m, BRIDGE) for m in diagnostics.messages[count:]]
+    bridge_statuses = [s for s in bridge_statuses if s is not None]  # not mock_robot's
+    rate = len(bridge_statuses) / elapsed
+    print(f'idle bridge diagnostics: {rate:.2f} messages/s')
+    assert rate <= 2.0 + 0.3  # every 0.5 s; nothing changes when idle
+    assert bridge_statuses and all(s.level == DiagnosticStatus.OK for s in bridge_statuses), \
+        [(s.level, s.message) for s in bridge_statuses]
+    assert 'idle' in bridge_statuses[-1].message
+
+
+def test_a_lost_node_is_an_error_enable_says_what_blocks_and_every_event_is_logged(
+        ros, robot_and_bridge):
+    robot, bridge, diagnostics, inject = robot_and_bridge
+    injected = time.monotonic()
+    inject.publish(String(data='stop_heartbeat 7'))
+    drive = 'hardware_bridge: drive cable_3_0'
+    wait_for(lambda: (lambda s: s is not None and s.level == DiagnosticStatus.ERROR
+                      and 'heartbeat lost' in s.message)(_latest(diagnostics, drive)), 5.0,
+             what='cable_3_0 ERROR heartbeat lost')
+    print(f'heartbeat lost: ERROR on diagnostics {1e3 * (time.monotonic() - injected):.0f} ms '
+          'after the injection was published')
+    item = _latest(diagnostics, BRIDGE)
+    assert item.level == DiagnosticStatus.ERROR and 'cable_3_0' in item.message
+    response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
+    assert not response.success
+    assert 'cable_3_0: stale: heartbeat lost' in response.message, response.message
+    time.sleep(1.0)  # the fault lasts: logged once, not every cycle
+    assert bridge.output().count('heartbeat lost: holding every drive') == 1, bridge.output()
+    inject.publish(String(data='restore 7'))
+    wait_for(lambda: (lambda s: s is not None and s.level == DiagnosticStatus.OK)(
+        _latest(diagnostics, BRIDGE)), 5.0, what='bridge OK again')
+    response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
+    assert response.success, response.message
+    # a drive fault: ERROR until ~/enable resets it, which then answers success
+    inject.publish(String(data='inject_fault 19 0x2310'))
+    feed = 'hardware_bridge: drive feed'
+    wait_for(lambda: (lambda s: s is not None and s.level == DiagnosticStatus.ERROR
+                      and 'FAULT' in s.message)(_latest(diagnostics, feed)),
+             5.0, what='feed drive ERROR FAULT')
+    response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
+    assert response.success, response.message
+    assert ros.call(Trigger, '/hardware_bridge/quick_stop').success
+    wait_for(lambda: 'quick stop' in bridge.output(), 5.0, what='quick stop logged')
+    response = ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=True))
+    assert response.success, response.message
+    assert ros.call(SetBool, '/hardware_bridge/enable', SetBool.Request(data=False)).success
+    code = bridge.stop()
+    output = bridge.output()
+    assert code == 0, output
+    for event in ('enable: fault reset and enable every drive', 'all 19 drives OPERATION ENABLED',
+                  'cable_3_0 (node 7) stale: heartbeat lost: holding every drive',
+                  'cable_3_0 (node 7) back', 'feed (node 19) fault',
+                  'quick stop: every drive stops', 'disable: every drive',
+                  'shutdown: every drive sent SHUTDOWN'):
+        assert event in output, f'{event!r} not logged:\n{output}'
+    assert output.count('\n') < 80, f'too many log lines for a few events:\n{output}'
