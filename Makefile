@@ -16,7 +16,7 @@ DEMO_ARGS ?=
 COLCON := source $(VENV)/bin/activate && colcon
 COLCON_ARGS := --base-paths . --build-base build --install-base install
 
-.PHONY: demo test build venv bench reproduce lock clean
+.PHONY: demo test build venv bench reproduce soak lock clean
 
 venv: $(STAMP)
 
@@ -46,6 +46,13 @@ reproduce: build
 
 bench: build
 	source install/setup.bash && install/snake_path_follower/lib/snake_path_follower/bench $(BENCH_ARGS)
+
+# The bridge in mock mode for SOAK_ARGS (default 10 minutes): paths back and forth, random
+# faults, enable/disable, quick stops; every CAN target judged (test/soak.py). Not in `make test`.
+SOAK_ARGS ?= --minutes 10
+soak: build
+	source install/setup.bash && source $(VENV)/bin/activate && cd test && \
+		python soak.py --output ../soak_output $(SOAK_ARGS)
 
 # Re-resolve the pinned set from requirements/top-level.in (needs network access to PyPI).
 lock:
