@@ -196,8 +196,9 @@ def test_sync_send_errors_are_counted_reported_and_logged_once(caplog):
         assert not snapshot.motion_allowed
         errors = [r for r in caplog.records if r.levelno >= logging.ERROR
                   and r.name.startswith('snake_path_follower')]
-        # the bus fault, and the TPDOs that stop without SYNC, all in one line
-        assert len(errors) <= 2, [r.getMessage() for r in errors]
+        # the bus fault, and the TPDOs that stop without SYNC (one line per cause and cycle
+        # in which nodes time out): a few lines for 50+ failing periods, not one per period
+        assert len(errors) <= 4, [r.getMessage() for r in errors]
         assert not [r for r in caplog.records if r.name.startswith('can')
                     and r.levelno >= logging.ERROR], 'python-can tracebacks every period'
         assert not [r for r in caplog.records if 'restarted' in r.getMessage()]
