@@ -25,8 +25,11 @@ its actual position within the speed limit (so that enabling never jumps). A CAN
 are a bus fault (ERROR, hold) until they succeed again; the node never crashes on them.
 
 Staleness is judged on the bus's own time: every frame carries its receive timestamp (the
-kernel's on SocketCAN), and a node is stale when the newest frame received from anyone is more
-than the timeout younger than the node's last one. A receive thread that a loaded machine
+kernel's on SocketCAN), and a node's heartbeat is lost when the newest frame received from
+anyone is more than the timeout younger than the node's last one. TPDOs answer SYNCs, so they
+are judged in SYNCs: a node's TPDO is missing when the pacing drive has answered more SYNCs
+since than the timeout holds periods (a SYNC sender that falls behind delays all answers
+alike and trips nothing). A receive thread that a loaded machine
 holds back delays every frame alike and trips nothing; a real silence of one node among the
 others shows at the timeout. Silence of the whole bus shows once the master's clock is
 `BUS_SILENCE` past the newest frame. The socket gets a receive buffer for a second of frames
@@ -91,6 +94,7 @@ class NodeStatus:
     position: Optional[int] = None
     previous_position: Optional[int] = None
     pdo_time: Optional[float] = None
+    pdo_answer: Optional[int] = None  # SYNCs answered by the pacing drive at its last TPDO
     previous_pdo_time: Optional[float] = None
     heartbeat_time: Optional[float] = None
     nmt_state: Optional[int] = None
@@ -421,6 +425,7 @@ class DriveMaster:
             with self._answers:  # a SYNC was answered: wake the control thread
                 self._answered += 1
                 self._answers.notify()
+        status.pdo_answer = self._answered
 
     def _on_encoder_tpdo(self, status, data, timestamp=None):
         if len(data) < ol.ENCODER_TPDO.size:
@@ -431,6 +436,7 @@ class DriveMaster:
             status.previous_pitch, status.previous_yaw = status.pitch, status.yaw
             status.previous_pdo_time = status.pdo_time
             status.pitch, status.yaw, status.pdo_time = pitch, yaw, now
+            status.pdo_answer = self._answered
 
     def _on_heartbeat(self, status, data, timestamp=None):
         if not data:
@@ -784,8 +790,16 @@ class DriveMaster:
             if self._bus_time and self._newest_frame is not None \
                     and now - self._newest_seen <= BUS_SILENCE:
                 reference = self._newest_frame
+            answered = self._answered
             for node in self.drives + self.encoders:
                 pdo_timeout = c.drive_timeout if node.kind == 'drive' else c.encoder_timeout
+                # TPDOs answer SYNCs: missing when the others answered more SYNCs since than
+                # the timeout holds (a SYNC that comes late delays every answer alike), or,
+                # should no drive answer at all, once the timeout and BUS_SILENCE are past.
+                pdo_missing = (node.pdo_time is None or node.pdo_answer is None
+                               or answered - node.pdo_answer > round(pdo_timeout
+                                                                     / c.control_period)
+                               or reference - node.pdo_time > pdo_timeout + BUS_SILENCE)
                 state = (ol.decode_state(node.statusword)
                          if node.kind == 'drive' and node.statusword is not None else None)
                 if not node.configured:
@@ -800,7 +814,7 @@ class DriveMaster:
                         c.heartbeat_timeout:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for heartbeat' if grace else 'stale: heartbeat lost'
-                elif node.pdo_time is None or reference - node.pdo_time > pdo_timeout:
+                elif pdo_missing:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for TPDO' if grace else 'stale: no TPDO'
                 elif node.nmt_state != ol.NMT_STATE_OPERATIONAL and not grace:
