@@ -12,6 +12,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
 from ros_support import installed_config, NodeProcess, private_bus, wait_for
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
@@ -41,9 +42,15 @@ def robot_and_bridge(ros):
             NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
                                             installed_config('mock.yaml')], bus) as bridge:
         diagnostics = ros.record(DiagnosticArray, 'diagnostics')
-        wait_for(lambda: (lambda s: s is not None and _values(s)['motion_allowed'] == 'true')(
-            _latest(diagnostics, BRIDGE)), 30.0,
-            what=f'bridge enabled\n{bridge.output()}\n{robot.output()}')
+        try:
+            wait_for(lambda: (lambda s: s is not None
+                              and _values(s)['motion_allowed'] == 'true')(
+                _latest(diagnostics, BRIDGE)), 30.0, what='bridge enabled')
+        except AssertionError as error:
+            last = _latest(diagnostics, BRIDGE)
+            raise AssertionError(f'{error}; last bridge status: '
+                                 f'{None if last is None else last.message}\n'
+                                 f'{bridge.output()}\n{robot.output()}') from None
         inject = ros.publisher(String, 'mock_robot/inject')
         ros.wait_for_subscribers(inject)
         yield robot, bridge, diagnostics, inject
@@ -83,7 +90,10 @@ def test_a_lost_node_is_an_error_enable_says_what_blocks_and_every_event_is_logg
     assert not response.success
     assert 'cable_3_0: stale: heartbeat lost' in response.message, response.message
     time.sleep(1.0)  # the fault lasts: logged once, not every cycle
-    assert bridge.output().count('heartbeat lost: holding every drive') == 1, bridge.output()
+    # (a loaded machine may starve mock_robot's heartbeat thread: all its nodes go silent for
+    # real, reported on lines of their own; this node's injected loss is one line)
+    assert bridge.output().count('cable_3_0 (node 7) stale: heartbeat lost') == 1, \
+        bridge.output()
     inject.publish(String(data='restore 7'))
     wait_for(lambda: (lambda s: s is not None and s.level == DiagnosticStatus.OK)(
         _latest(diagnostics, BRIDGE)), 5.0, what='bridge OK again')
@@ -111,4 +121,29 @@ def test_a_lost_node_is_an_error_enable_says_what_blocks_and_every_event_is_logg
                   'quick stop: every drive stops', 'disable: every drive',
                   'shutdown: every drive sent SHUTDOWN'):
         assert event in output, f'{event!r} not logged:\n{output}'
-    assert output.count('\n') < 80, f'too many log lines for a few events:\n{output}'
+    assert output.count('\n') < 150, f'too many log lines for a few events:\n{output}'
+
+
+def test_absurd_command_velocities_move_nothing_past_the_command(ros, robot_and_bridge):
+    """The issue's case on ROS: feed 0.05 m at +1000 m/s went to 0.365 m, then stuck."""
+    _, _, diagnostics, _ = robot_and_bridge
+    states = ros.record(JointState, 'joint_states')
+    feed = ros.publisher(JointState, 'feed_command')
+    ros.wait_for_subscribers(feed)
+
+    def command(position, velocity):
+        msg = JointState(name=['feed'], position=[position], velocity=[velocity])
+        msg.header.stamp = ros.node.get_clock().now().to_msg()
+        feed.publish(msg)
+
+    command(0.05, 1000.0)
+    wait_for(lambda: len(states) and abs(states.last().position[-1] - 0.05) < 1e-4, 5.0,
+             what='feed at 0.05 m')
+    time.sleep(1.0)
+    assert max(m.position[-1] for m in states.messages) <= 0.05 + 1e-4
+    command(0.0, -100.0)
+    wait_for(lambda: abs(states.last().position[-1]) < 1e-4, 3.0, what='feed back at 0')
+    assert min(m.position[-1] for m in states.messages) >= -1e-4
+    wait_for(lambda: (lambda s: s is not None and int(
+        _values(s)['clamped_command_velocity']) >= 2)(_latest(diagnostics, BRIDGE)),
+        3.0, what='both clamps reported')

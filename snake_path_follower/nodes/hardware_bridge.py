@@ -9,8 +9,12 @@ A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side ha
                 diagnostics (DiagnosticArray): `hardware_bridge: bridge`, then one status per
                 drive and encoder (ok / stale / fault), at once on every change and every
                 `diagnostics_period`
-    services    ~/enable (std_srvs/SetBool), ~/quick_stop (std_srvs/Trigger),
+    services    ~/enable (std_srvs/SetBool: success only once motion is possible, else what
+                blocks it), ~/quick_stop (std_srvs/Trigger),
                 ~/zero (std_srvs/Trigger: the current pose is the straight pose)
+Diagnostics levels: OK following commands or idle without any; WARN not enabled, settling,
+or a clamp of a command beyond the limits within the last second; ERROR any node fault or
+bus fault (the events themselves are logged once by the CAN side, `hardware.drive_master`).
 Closed loop on the joint encoders (`closed_loop`, off on the robot): see `hardware.joint_loop`;
 its correction is reported in the bridge status (`closed_loop_max_correction_rad`, ...).
 Parameters: `hardware.bus_config.DEFAULTS` (one ROS parameter per entry, read-only) plus
