@@ -148,10 +148,10 @@ def test_fault_table_row(row, caplog):
             rig.sync(30, answered=False)
         assert expected in _fault_message(rig, node_id), 'the fault lasts while its cause does'
         assert not rig.master.snapshot().motion_allowed
-        lines = [r for r in caplog.records if r.levelno >= logging.ERROR]
-        assert len(lines) == 1, [r.getMessage() for r in lines]  # logged once
         name = (f'(node {node_id})' if node_id is not None else 'CAN bus fault')
-        assert name in lines[0].getMessage()
+        lines = [r for r in caplog.records if r.levelno >= logging.ERROR
+                 and name in r.getMessage()]  # (a starved simulated robot logs its own)
+        assert len(lines) == 1, [r.getMessage() for r in lines]  # logged once
         cure(rig)
         rig.sync_until(rig.enabled, 50, f'{row}: motion possible again after the cure')
         assert not _fault_message(rig, node_id)

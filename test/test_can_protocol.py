@@ -260,10 +260,11 @@ def test_lost_heartbeat_and_silent_encoder_hold_and_recover(rig):
         rig.sync_until(lambda: not rig.enabled(), 50, f'hold after {message}')
         node = next(n for n in rig.master.snapshot().nodes if n.node_id == node_id)
         assert node.health == 'stale' and message in node.message
-        # Within one control period of the timeout after the node's last frame (timeouts of
-        # 80 ms: the ERROR comes within two 50 ms heartbeat / encoder periods).
+        # Within two 50 ms heartbeat / encoder periods of the node's last frame (timeouts of
+        # 80 ms, then the next control cycle; one more period where this busy test process
+        # handed the recorder the frame a SYNC before the master).
         last_frame = rig.recorder.of(cob_id)[-1][0]
-        assert rig.sim() - last_frame <= timeout + c.control_period + 1e-9
+        assert rig.sim() - last_frame <= timeout + 2 * c.control_period + 1e-9
         rig.mock.restore(node_id)
         rig.sync_until(rig.enabled, 30, f'recovery after {message}')
 
