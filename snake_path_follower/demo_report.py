@@ -27,6 +27,7 @@ from snake_path_follower.recording import read_bag
 COMMAND_TOPIC, FEED_TOPIC = '/joint_commands', '/feed_command'
 MEASURED_TOPIC, DIAGNOSTICS_TOPIC, PATH_TOPIC = '/joint_states', '/diagnostics', '/path'
 MARKER_TOPIC = '/planner/markers'
+MIN_LAG_SEARCH = 0.5  # s: the longest lag the tracking fit tries, at least
 
 
 @dataclass
@@ -329,7 +330,9 @@ def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names):
     A command is the arrangement to reach one step period after it is sent, and the drives
     and encoders add their own lag, so the measurement is compared with the commanded
     trajectory delayed by the lag that fits it best (searched in 5 ms steps up to three
-    command periods); the lag itself is part of the answer.
+    command periods, and at least up to MIN_LAG_SEARCH: the encoder period and the control
+    cycle do not shrink with the demo's speed-up, and a loaded machine adds to them); the lag
+    itself is part of the answer.
     """
     columns = [(c_names.index(name), m_names.index(name)) for name in c_names
                if name in m_names]
@@ -337,7 +340,7 @@ def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names):
         return float('nan'), float('nan'), float('nan')
     period = float(np.median(np.diff(c_time)))
     best = (float('nan'), float('inf'), float('nan'))
-    for lag in np.arange(0.0, 3.0 * period + 1e-9, 0.005):
+    for lag in np.arange(0.0, max(3.0 * period, MIN_LAG_SEARCH) + 1e-9, 0.005):
         inside = (m_time - lag >= c_time[0]) & (m_time - lag <= c_time[-1])
         if np.count_nonzero(inside) < 3:
             continue

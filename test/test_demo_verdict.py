@@ -57,6 +57,16 @@ def test_a_run_that_tracks_on_time_is_ok():
     assert summary['encoder_period_ms_mean'] == pytest.approx(50.0, abs=0.01)
 
 
+def test_a_lag_beyond_three_command_periods_is_still_fitted():
+    # At the demo's speed-up 4 a step is 50 ms, but the encoders still sample every 50 ms and
+    # a loaded machine delays the control cycle: 200 ms of lag must be found, not taken as
+    # tracking error (a fresh-clone CI run at load 5.5 failed so, its fit stuck at 150 ms).
+    summary, problems = verdict(synthetic_run(lag=0.2))
+    assert problems == []
+    assert summary['tracking_lag_ms'] == pytest.approx(200.0, abs=5.0)
+    assert summary['tracking_error_deg_rms'] < 0.05
+
+
 def test_not_reaching_done_fails():
     summary, problems = verdict(synthetic_run(reached_done=False))
     assert not summary['ok']
