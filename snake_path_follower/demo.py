@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.hardware.can_trace import check_trace_file
-from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
+from snake_path_follower.node_processes import installed_config, NodeProcess, SimulatedRobot
 from snake_path_follower.nodes.topic_recorder import DEPTH, TopicRecorder
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
@@ -195,17 +195,8 @@ def bag_folder(args):
 
 def simulated_robot(speedup, can_trace):
     """Start the simulated robot and the bridge, two processes on a CAN bus of their own."""
-    parameters = {**sped_up_robot(speedup), **private_bus()}
-    robot = NodeProcess('mock_robot', [installed_config('mock.yaml')], parameters)
-    try:
-        robot.wait_for_output('simulating', 60.0)
-    except RuntimeError:
-        robot.close()
-        raise
-    bridge = NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
-                                             installed_config('mock.yaml')],
-                         {**parameters, 'can_trace_file': os.path.abspath(can_trace)})
-    return [robot, bridge]
+    return SimulatedRobot(sped_up_robot(speedup),
+                          {'can_trace_file': os.path.abspath(can_trace)}).processes
 
 
 def run(args):

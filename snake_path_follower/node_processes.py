@@ -133,3 +133,42 @@ class NodeProcess:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class SimulatedRobot:
+    """
+    The simulated robot and the bridge: two processes on a udp_multicast bus of their own.
+
+    As in mock mode on a robot's computer (config/mock.yaml), on a free port. The bridge
+    starts once the simulated robot listens: it configures every node by SDO at start, and a
+    node that does not answer then stays unconfigured (as a real drive that was powered up
+    after the bridge would). `parameters` go to both processes (they must agree on
+    the robot), `bridge_parameters` to the bridge only.
+    """
+
+    def __init__(self, parameters=None, bridge_parameters=None, env=None, timeout=60.0):
+        self.parameters = {**private_bus(), **(parameters or {})}
+        mock = installed_config('mock.yaml')
+        self.robot = NodeProcess('mock_robot', [mock], self.parameters, env=env)
+        try:
+            self.robot.wait_for_output('simulating', timeout)
+        except RuntimeError:
+            self.robot.close()
+            raise
+        self.bridge = NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
+                                                      mock],
+                                  {**self.parameters, **(bridge_parameters or {})}, env=env)
+
+    @property
+    def processes(self):
+        return [self.robot, self.bridge]
+
+    def close(self):
+        self.bridge.close()
+        self.robot.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -17,7 +17,7 @@ import rclpy
 from rclpy.executors import MultiThreadedExecutor
 # Re-exported for the tests: the package's own subprocess runner and QoS profiles.
 from snake_path_follower.node_processes import (  # noqa: F401
-    installed_config, installed_executable, NodeProcess, private_bus)
+    installed_config, installed_executable, NodeProcess, private_bus, SimulatedRobot)
 from snake_path_follower.nodes.qos import LATCHED_PATH  # noqa: F401
 
 

@@ -44,7 +44,7 @@ import can  # noqa: E402 - the ROS environment above first
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 import numpy as np  # noqa: E402
 from ros_support import (  # noqa: E402
-    installed_config, NodeProcess, private_bus, RosHarness, wait_for)
+    installed_config, private_bus, RosHarness, SimulatedRobot, wait_for)
 from sensor_msgs.msg import JointState  # noqa: E402
 from snake_path_follower.core import PathFollower, scenarios, SnakeModel  # noqa: E402
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: E402
@@ -420,9 +420,8 @@ def main(argv=None):
     ros = RosHarness('soak')
     recorder = BusRecorder(config)
     started = time.monotonic()
-    with NodeProcess('mock_robot', [installed_config('mock.yaml')], bus) as robot, \
-            NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
-                                            installed_config('mock.yaml')], bus) as bridge:
+    with SimulatedRobot(bus) as simulated:
+        robot, bridge = simulated.robot, simulated.bridge
         soak = Soak(ros, config, args.seed, recorder)
         wait_for(lambda: soak.last_bridge_values.get('motion_allowed') == 'true', 60.0,
                  what=f'the bridge enabled\n{bridge.output()}')

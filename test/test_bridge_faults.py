@@ -11,7 +11,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
-from ros_support import installed_config, NodeProcess, private_bus, wait_for
+from ros_support import SimulatedRobot, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
@@ -37,10 +37,8 @@ def _values(item):
 
 @pytest.fixture
 def robot_and_bridge(ros):
-    bus = private_bus()
-    with NodeProcess('mock_robot', [installed_config('mock.yaml')], bus) as robot, \
-            NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
-                                            installed_config('mock.yaml')], bus) as bridge:
+    with SimulatedRobot() as simulated:
+        robot, bridge = simulated.robot, simulated.bridge
         diagnostics = ros.record(DiagnosticArray, 'diagnostics')
         try:
             wait_for(lambda: (lambda s: s is not None

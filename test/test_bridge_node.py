@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_support import installed_config, NodeProcess, private_bus, wait_for
+from ros_support import installed_config, NodeProcess, SimulatedRobot, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.drive_master import IDLE
@@ -284,10 +284,8 @@ def test_installed_executables_bridge_and_simulated_robot_in_two_processes(ros):
     """As in mock mode on a robot's computer: mock_robot and the bridge on udp_multicast."""
     states = ros.record(JointState, 'joint_states')
     diagnostics = ros.record(DiagnosticArray, 'diagnostics')
-    bus = private_bus()
-    with NodeProcess('mock_robot', [installed_config('mock.yaml')], bus) as robot, \
-            NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
-                                            installed_config('mock.yaml')], bus) as process:
+    with SimulatedRobot() as simulated:
+        robot, process = simulated.robot, simulated.bridge
         wait_for(lambda: (lambda s: s is not None and s.level != DiagnosticStatus.ERROR
                           and values(s)['motion_allowed'] == 'true')(
             status(diagnostics, 'hardware_bridge: bridge')), 30.0,
