@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState
 from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.hardware.can_trace import check_trace_file
-from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
+from snake_path_follower.node_processes import installed_config, NodeProcess, SimulatedRobot
 from snake_path_follower.nodes.topic_recorder import DEPTH, TopicRecorder
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
@@ -208,17 +208,8 @@ def bag_folder(args):
 
 def simulated_robot(robot_overrides, bridge_overrides, can_trace):
     """Start the simulated robot and the bridge, two processes on a CAN bus of their own."""
-    files = sum(robot_files(), [])
-    parameters = {**robot_overrides, **bridge_overrides, **private_bus()}
-    robot = NodeProcess('mock_robot', files, parameters)
-    try:
-        robot.wait_for_output('simulating', 60.0)
-    except RuntimeError:
-        robot.close()
-        raise
-    bridge = NodeProcess('hardware_bridge', files,
-                         {**parameters, 'can_trace_file': os.path.abspath(can_trace)})
-    return [robot, bridge]
+    return SimulatedRobot({**robot_overrides, **bridge_overrides},
+                          {'can_trace_file': os.path.abspath(can_trace)}).processes
 
 
 def run(args):

@@ -13,17 +13,21 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from ros_support import LATCHED_PATH, wait_for
 from sensor_msgs.msg import JointState
-from snake_path_follower.core import PathFollower, SnakeModel, TargetPath
+from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names
 from snake_path_follower.nodes.planner import Planner
-from snake_path_follower.nodes.planner_session import PlannerConfig
+from snake_path_follower.nodes.planner_session import ConfigError, PlannerConfig
+from snake_path_follower.nodes.qos import VOLATILE_PATH
 from snake_path_follower.robot_description import DescriptionError
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 LIMIT = math.radians(30.0)
 STEP_PERIOD = 0.01
+# The default speed bounds are for the paper's 0.2 s steps; these tests step 20 times faster,
+# so the same bounds per step are 20 times the speed.
+FAST = {'max_joint_speed': 20.0, 'max_body_point_speed': 4.0}
 DEADLINE = 20.0
 DEEP = 1000  # keep every command even when the test's executor falls behind
 
@@ -56,6 +60,8 @@ class Rig:
         parameters.setdefault('step_period', STEP_PERIOD)
         # No bridge here: the planner trusts its own state (test_planner_robot.py has one).
         parameters.setdefault('require_robot', False)
+        for name, value in FAST.items():
+            parameters.setdefault(name, value)
         self.ros = ros
         self.ns = ns = f'/rig_{uuid.uuid4().hex[:8]}'
         self.node = ros.add_node(Planner(
@@ -180,7 +186,7 @@ def test_s_bend_followed_to_done_matches_core_within_limits(ros):
     assert float(status['progress']) == pytest.approx(1.0, abs=1e-3)
     assert int(status['steps']) == len(positions)
     assert int(status['total_iterations']) >= len(positions)
-    wait_for(lambda: any(len(m.markers) == 3 and len(m.markers[0].points) > 100
+    wait_for(lambda: any(len(m.markers) == 5 and len(m.markers[0].points) > 100
                          for m in rig.markers.messages), 5.0, what='path/body/joint markers')
     # Done: nothing more is commanded.
     count = len(rig.joints)
@@ -287,18 +293,36 @@ def test_a_path_that_cannot_be_joined_leaves_the_motion_going(ros):
     np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
 
 
-def test_too_tight_path_followed_within_limits_with_the_shortfall_reported(ros):
+def test_too_tight_path_stops_blocked_with_the_reason_and_holds(ros):
     rig = Rig(ros)
     angle = np.linspace(0.0, math.pi, 120)
     radius = 0.08  # far tighter than 30 deg per 185 mm link allows
     rig.publish(np.column_stack([radius * np.sin(angle), radius * (1 - np.cos(angle)),
                                  np.zeros_like(angle)]))
-    status = rig.wait_state('done')
+    status = rig.wait_state('blocked')
+    assert status['level'] == DiagnosticStatus.ERROR
+    assert status['blocked_bound'] in ('max_tip_deviation', 'max_body_deviation',
+                                       'max_joint_speed', 'max_body_point_speed')
+    assert 'at arc length' in status['blocked_reason']
+    assert status['blocked_bound'] in status['blocked_reason']
+    assert float(status['blocked_arc_length_m']) < radius * math.pi
+    assert float(status['max_tip_deviation_m']) <= 0.005
+    assert float(status['max_body_deviation_m']) <= 0.05
+    # Holding: commands keep coming, all the same, velocity 0.
+    held = len(rig.joints)
+    wait_for(lambda: len(rig.joints) > held + 5, DEADLINE, what='hold commands')
+    positions, velocities, feed, _ = rig.commands()
+    np.testing.assert_array_equal(positions[held:], np.broadcast_to(positions[held - 1],
+                                                                    positions[held:].shape))
+    assert np.all(velocities[held:] == 0.0)
     assert_within_limits(rig)
-    # The shortfall is reported: steps that had to leave the path, and by how much.
-    assert int(status['unconverged_steps']) > 0 and status['converged'] == 'false'
-    assert float(status['max_tip_deviation_m']) > 0.05
-    assert status['level'] == DiagnosticStatus.WARN
+    assert joint_steps(positions) <= FAST['max_joint_speed'] * STEP_PERIOD + 1e-9
+    assert int(rig.status()['blocks']) == 1
+    # From blocked: retract goes home.
+    assert rig.call('retract').success
+    status = rig.wait_state('idle')
+    assert rig.feed.last().position[0] == pytest.approx(0.0, abs=1e-9)
+    assert 'blocked_reason' not in status
 
 
 def test_path_longer_than_the_reach_stops_at_the_feed_stroke(ros):
@@ -366,12 +390,22 @@ def test_parameters_refused_with_a_reason(ros):
     assert node.get_parameter('interpolation').value == 'triangle'
     assert node.describe_parameter('step_period').floating_point_range[0].to_value == 10.0
     assert node.describe_parameter('robot.link_lengths').read_only
-    # Geometry cannot change while moving; the step period can.
+    # Geometry and frame cannot change while the body is out, the timing not while it moves.
     rig.publish(s_bend_points())
     rig.wait_state('following')
-    result = node.set_parameters([Parameter('sampling_interval', value=0.004)])[0]
-    assert not result.successful and 'cannot change while' in result.reason
-    assert node.set_parameters([Parameter('step_period', value=0.005)])[0].successful
+    for parameter in (Parameter('sampling_interval', value=0.004),
+                      Parameter('frame_id', value='map'),
+                      Parameter('max_body_deviation', value=0.2)):
+        result = node.set_parameters([parameter])[0]
+        assert not result.successful and 'cannot change while' in result.reason
+    result = node.set_parameters([Parameter('step_period', value=0.005)])[0]
+    assert not result.successful and 'while the body is moving' in result.reason
+    assert rig.call('pause').success
+    rig.wait_state('paused')
+    assert node.set_parameters([Parameter('step_period', value=0.005),
+                                Parameter('max_joint_speed', value=40.0),
+                                Parameter('max_body_point_speed', value=8.0)])[0].successful
+    assert rig.call('resume').success
     rig.wait_state('done')
     assert rig.call('retract').success
     rig.wait_state('idle')
@@ -427,10 +461,86 @@ def test_the_same_path_sent_again_and_again_changes_nothing(ros):
 
 
 def test_without_the_method_s_limits_the_commands_are_still_clamped(ros):
-    rig = Rig(ros, use_joint_limits=False)
+    # A corridor wide enough for the clamped plain method's drift (with the default one it is
+    # stopped: test_planner_safety.py).
+    rig = Rig(ros, use_joint_limits=False, max_tip_deviation=1.0, max_body_deviation=1.0)
     rig.publish(s_bend_points())
     status = rig.wait_state('done')
     assert_within_limits(rig)
     # The unlimited method bends 35.9 deg on R = 300 mm: reported, and clamped on output.
     assert math.degrees(float(status['max_bending_rad'])) == pytest.approx(35.92, abs=0.05)
     assert int(status['clamped_steps']) > 0 and status['level'] == DiagnosticStatus.WARN
+
+
+def test_a_volatile_publisher_s_path_is_followed_and_a_latched_one_counts_once(ros):
+    # What `ros2 topic pub` and most planners use: reliable, volatile.
+    rig = Rig(ros)
+    volatile = ros.publisher(Path, f'{rig.ns}/path', VOLATILE_PATH)
+    ros.wait_for_subscribers(volatile)
+    volatile.publish(path_msg(s_bend_points()))
+    status = rig.wait_state('done')
+    assert status['stop_reason'] == 'end of path' and int(status['paths_accepted']) == 1
+    expected, _ = offline_run(s_bend_points())
+    positions, _, _, _ = rig.commands()
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+    # A latched publisher reaches both subscriptions: its message still counts once.
+    rig.publish(s_bend_points())
+    wait_for(lambda: int(rig.status().get('paths_accepted', 0)) >= 2, DEADLINE,
+             what='the latched path')
+    # A marker after it (rejected: it does not pass the tip): by then both deliveries of the
+    # latched message have been handled, and only one was counted.
+    volatile.publish(path_msg([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))
+    status = rig.wait_rejected(1)
+    assert int(status['paths_accepted']) == 2
+
+
+def test_a_path_over_max_path_poses_is_rejected_and_a_large_one_followed(ros):
+    rig = Rig(ros, max_path_poses=100_000)
+    ideal = s_bend()
+    dense = np.asarray(ideal.resample(ideal.length / 99_999).points)
+    assert len(dense) == 100_000
+    too_many = np.vstack([dense, dense[-1] + [[1e-5, 0.0, 0.0]]])
+    rig.publish(too_many)
+    status = rig.wait_rejected(1)
+    assert 'path has 100001 poses, more than max_path_poses (100000)' in \
+        status['last_rejected_path']
+    assert status['message'] == 'idle' and len(rig.joints) == 0
+    rig.publish(dense)
+    status = rig.wait_state('done')
+    expected, _ = offline_run(dense)
+    positions, _, _, _ = rig.commands()
+    np.testing.assert_allclose(positions, expected[:, :-1], atol=1e-12)
+
+
+def test_the_forecast_on_diagnostics_and_markers_and_infeasible_paths_rejected(ros):
+    rig = Rig(ros)
+    u_turn = hard_paths.u_turn().resample(0.005).points
+    rig.publish(u_turn)
+    wait_for(lambda: 'forecast' in rig.status(), DEADLINE, what='the forecast')
+    forecast = rig.status()
+    assert forecast['forecast_followable'] == 'false'
+    assert forecast['forecast_stop_reason'].startswith('blocked: ')
+    status = rig.wait_state('blocked')
+    # The follow did what the preview said.
+    assert float(status['blocked_arc_length_m']) == pytest.approx(
+        float(forecast['forecast_followable_to_m']), abs=1e-6)
+    assert status['forecast_stop_reason'] == f"blocked: {status['blocked_bound']}"
+
+    def forecast_markers():
+        for msg in reversed(rig.markers.messages):
+            named = {m.ns: m for m in msg.markers}
+            if 'forecast_blocked' in named and named['forecast_blocked'].points:
+                return named
+        return None
+    named = wait_for(forecast_markers, DEADLINE, what='forecast markers')
+    followable = np.array([[p.x, p.y, p.z] for p in named['forecast_followable'].points])
+    assert len(followable) > 10
+    blocked = named['forecast_blocked'].points[0]
+    assert blocked.x >= followable[:, 0].max() - 0.02
+    assert named['forecast_followable'].color.g > named['forecast_blocked'].color.g
+    # Reject mode: the same path is refused up front, nothing moves.
+    strict = Rig(ros, infeasible_path='reject')
+    strict.publish(u_turn)
+    status = strict.wait_rejected(1)
+    assert 'not followable' in status['last_rejected_path']
+    assert status['message'] == 'idle' and len(strict.joints) == 0

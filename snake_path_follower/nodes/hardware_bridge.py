@@ -11,9 +11,13 @@ A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side ha
                 `diagnostics_period`
                 robot_description (std_msgs/String, latched): the robot description it runs
                 with, as JSON (robot_description.RobotDescription.to_json)
-    services    ~/enable (std_srvs/SetBool), ~/quick_stop (std_srvs/Trigger),
+    services    ~/enable (std_srvs/SetBool: success only once motion is possible, else what
+                blocks it), ~/quick_stop (std_srvs/Trigger),
                 ~/zero (std_srvs/Trigger: the current pose is the straight pose; refused
                 unless every joint's encoders read a bending below `zero_tolerance`)
+Diagnostics levels: OK following commands or idle without any; WARN not enabled, settling,
+or a clamp of a command beyond the limits within the last second; ERROR any node fault or
+bus fault (the events themselves are logged once by the CAN side, `hardware.drive_master`).
 Closed loop on the joint encoders (`closed_loop`, off on the robot): see `hardware.joint_loop`;
 its correction is reported in the bridge status (`closed_loop_max_correction_rad`, ...).
 Parameters: the robot description `robot.*` (nodes/robot_parameters.py, the `/**:` section
@@ -36,7 +40,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.can_trace import check_trace_file, open_traced_bus
-from snake_path_follower.hardware.drive_master import DriveMaster
+from snake_path_follower.hardware.drive_master import DriveMaster, IDLE
 from snake_path_follower.hardware.eds_check import check_config
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
@@ -51,6 +55,7 @@ from std_srvs.srv import SetBool, Trigger
 NODE_NAME = 'hardware_bridge'
 # ~/zero: the largest bending (rad) the encoders may read for the pose to count as straight.
 ZERO_TOLERANCE = 0.035
+ENABLE_WAIT = 2.0  # s that ~/enable waits for motion to become possible
 
 
 class _Log:
@@ -188,22 +193,36 @@ class HardwareBridge(Node):
 
     # --- services ------------------------------------------------------------------------
     def _on_enable(self, request, response):
+        """
+        Answer success only when what was asked for holds, else say what is in the way.
+
+        Enable: once motion is possible (every drive enabled, every node healthy, no bus
+        fault); otherwise, after `ENABLE_WAIT`, what still blocks it. Disable: once no drive
+        is OPERATION ENABLED.
+        """
         self.master.enable(request.data)
-        wanted = 'OPERATION ENABLED' if request.data else None
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + ENABLE_WAIT
         while time.monotonic() < deadline:
-            states = self.master.snapshot().drive_state
-            if (wanted and all(s == wanted for s in states)) or (
-                    not wanted and all(s != 'OPERATION ENABLED' for s in states)):
+            snapshot = self.master.snapshot()
+            if request.data and snapshot.motion_allowed:
                 response.success = True
-                response.message = 'drives enabled' if request.data else 'drives disabled'
+                response.message = 'drives enabled; motion possible'
+                return response
+            if not request.data and all(s != 'OPERATION ENABLED'
+                                        for s in snapshot.drive_state):
+                response.success = True
+                response.message = 'drives disabled'
                 return response
             time.sleep(0.01)
         response.success = False
-        states = self.master.snapshot().drive_state
-        response.message = ('timed out; drive states: ' + ', '.join(
-            f'{d.name}={s}' for d, s in zip(self.config.drives, states)
-            if (s != wanted if wanted else s == 'OPERATION ENABLED')))
+        if request.data:
+            response.message = ('enable requested, but motion is not possible: '
+                                + self.master.motion_blockers())
+        else:
+            states = self.master.snapshot().drive_state
+            response.message = ('timed out; still enabled: ' + ', '.join(
+                d.name for d, s in zip(self.config.drives, states) if s == 'OPERATION ENABLED'))
+        self.get_logger().warning(f'~/enable: {response.message}')
         return response
 
     def _on_quick_stop(self, request, response):
@@ -266,16 +285,16 @@ class HardwareBridge(Node):
         unhealthy = [n for n in snapshot.nodes if n.health != 'ok']
         with self._lock:
             rejected, last_rejection = self._rejected, self._last_rejection
-        if unhealthy or snapshot.send_errors and not snapshot.sync_running:
+        if unhealthy or snapshot.bus_faults:
             level = DiagnosticStatus.ERROR
-        elif not snapshot.motion_allowed or snapshot.hold_reason or setpoints[
-                'clamped_recently']:
+        elif not snapshot.motion_allowed or snapshot.hold_reason not in ('', IDLE) or \
+                setpoints['clamped_recently']:
             level = DiagnosticStatus.WARN
         else:
-            level = DiagnosticStatus.OK
+            level = DiagnosticStatus.OK  # following commands, or idle without any
         message = snapshot.hold_reason or 'following commands'
         if setpoints['clamped_recently']:
-            message += f'; clamped: {setpoints["last_clamp"]}'
+            message += f'; clamped: {setpoints["last_warning"]}'
         loop = setpoints['closed_loop']
         if loop is not None and loop['at_bound']:
             # The loop cannot remove the error of these channels: say so, never silently.
@@ -287,8 +306,13 @@ class HardwareBridge(Node):
             'motion_allowed': str(snapshot.motion_allowed).lower(),
             'hold_reason': snapshot.hold_reason,
             'unhealthy_nodes': ', '.join(f'{n.name}: {n.message}' for n in unhealthy),
+            'bus_faults': '; '.join(snapshot.bus_faults),
             'send_errors': str(snapshot.send_errors),
+            'sync_send_errors': str(snapshot.sync_errors),
+            'rpdo_send_errors': str(snapshot.rpdo_errors),
             'last_send_error': snapshot.last_send_error,
+            'largest_receive_delay_ms': f'{snapshot.largest_receive_delay * 1e3:.1f}',
+            'largest_heartbeat_gap_ms': f'{snapshot.largest_frame_gap * 1e3:.1f}',
             'sync_running': str(snapshot.sync_running).lower(),
             'late_control_cycles': str(snapshot.late_cycles),
             'rejected_commands': str(rejected),
