@@ -96,7 +96,7 @@ def test_no_target_step_beyond_the_speed_limit_in_any_cycle_across_every_start_o
                             for k in range(0, count, 7)])
         for lengths in changes:
             pitch, yaw = model.joint_angles(lengths.reshape(-1, 3) + model.straight_lengths())
-            assert np.all(bending_of(pitch, yaw) <= c.joint_limit + 1e-3)
+            assert np.all(bending_of(pitch, yaw) <= c.joint_limits + 1e-3)
     finally:
         rig.close()
 

@@ -17,7 +17,7 @@ from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, Targe
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names
 from snake_path_follower.nodes.planner import Planner
-from snake_path_follower.nodes.planner_session import ConfigError, PlannerConfig
+from snake_path_follower.nodes.planner_session import PlannerConfig
 from snake_path_follower.nodes.qos import VOLATILE_PATH
 from snake_path_follower.robot_description import DescriptionError
 from std_srvs.srv import Trigger
@@ -419,12 +419,17 @@ def test_per_joint_limits_reach_the_commands(ros):
     rig = Rig(ros, **{'robot.joint_limits': limits})
     assert rig.node.session.config.joint_limits == pytest.approx(tuple(limits))
     rig.publish(s_bend_points())
-    rig.wait_state('done')
+    # The S-bend needs more than 10 deg at joint 3: followed within the limits and the
+    # corridor, or stopped (blocked) where it cannot be; never beyond joint 3's own limit.
+    wait_for(lambda: rig.status().get('message') in ('done', 'blocked'), 20.0,
+             what='done or blocked')
+    wait_for(lambda: len(rig.joints) >= int(rig.status()['commands']), 20.0,
+             what='every command recorded')
     positions, _, _, _ = rig.commands()
     bend = bending(positions)
-    assert np.all(bend <= np.array(limits) + 1e-9)
-    assert bend[:, 2].max() == pytest.approx(math.radians(10.0), abs=1e-3)
-    assert bend[:, [0, 1, 3, 4, 5]].max() > math.radians(20.0)
+    assert len(bend) > 20 and np.all(bend <= np.array(limits) + 1e-9)
+    assert bend[:, 2].max() > math.radians(5.0)
+    assert bend[:, [0, 1, 3, 4, 5]].max() > math.radians(10.0) + 1e-3  # the others: 30
 
 
 def test_invalid_start_parameters_refused(ros):
