@@ -410,6 +410,8 @@ def _degrees(limits):
     values = sorted({round(math.degrees(v), 2) for v in limits})
     return f'{values[0]:.2f}' if len(values) == 1 else '[' + ', '.join(
         f'{math.degrees(v):.2f}' for v in limits) + ']'
+
+
 def _forecast_points(status):
     """Return (the followable part of the path, [the first blocked point]) of the forecast."""
     forecast, path = status['forecast'], status['path_points']

@@ -634,7 +634,7 @@ class PlannerSession:
         stats.max_body_deviation = max(stats.max_body_deviation, stats.body_deviation)
         excess = bending_of(np.asarray(arrangement.pitch), np.asarray(arrangement.yaw))
         stats.max_bending = max(stats.max_bending, float(np.max(excess, initial=0.0)))
-        if np.any(excess > limits + LIMIT_SLACK):
+        if np.any(excess > config.limit_array() + LIMIT_SLACK):
             stats.clamped_steps += 1
         change = np.concatenate([np.abs(pitch - self._pitch), np.abs(yaw - self._yaw)])
         stats.max_joint_change = max(stats.max_joint_change, float(np.max(change, initial=0)))
