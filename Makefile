@@ -24,7 +24,7 @@ NOBLE_STAMP := $(NOBLE_VENV)/.installed-$(shell cat requirements/lock.txt requir
 NOBLE_COLCON := source $(NOBLE_VENV)/bin/activate && colcon --log-base log-noble
 NOBLE_ARGS := --base-paths . --build-base build-noble --install-base install-noble
 
-.PHONY: demo test build venv bench reproduce lock clean test-noble build-noble
+.PHONY: demo test build venv bench reproduce soak lock clean test-noble build-noble
 
 venv: $(STAMP)
 
@@ -74,6 +74,13 @@ reproduce: build
 
 bench: build
 	source install/setup.bash && install/snake_path_follower/lib/snake_path_follower/bench $(BENCH_ARGS)
+
+# The bridge in mock mode for SOAK_ARGS (default 10 minutes): paths back and forth, random
+# faults, enable/disable, quick stops; every CAN target judged (test/soak.py). Not in `make test`.
+SOAK_ARGS ?= --minutes 10
+soak: build
+	source install/setup.bash && source $(VENV)/bin/activate && cd test && \
+		python soak.py --output ../soak_output $(SOAK_ARGS)
 
 # Re-resolve the pinned set from requirements/top-level.in (needs network access to PyPI).
 lock:

@@ -23,9 +23,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_support import installed_config, NodeProcess, private_bus, wait_for
+from ros_support import installed_config, NodeProcess, SimulatedRobot, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig
+from snake_path_follower.hardware.drive_master import IDLE
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.nodes.hardware_bridge import HardwareBridge
 from std_msgs.msg import String
@@ -259,7 +260,7 @@ def test_command_timeout_holds_and_services(ros, bridges):
     q[2] = 0.05
     publisher.publish(joint_command(ros, q, np.zeros(12)))
     wait_for(lambda: abs(bridge.generator.position[2] - 0.05) < 1e-6, 2.0, what='command done')
-    wait_for(lambda: bridge.master.snapshot().hold_reason == 'no command: holding', 1.0,
+    wait_for(lambda: bridge.master.snapshot().hold_reason == IDLE, 1.0,
              what='hold after command_timeout')
     response = ros.call(Trigger, '/hardware_bridge/quick_stop')
     assert response.success
@@ -283,10 +284,8 @@ def test_installed_executables_bridge_and_simulated_robot_in_two_processes(ros):
     """As in mock mode on a robot's computer: mock_robot and the bridge on udp_multicast."""
     states = ros.record(JointState, 'joint_states')
     diagnostics = ros.record(DiagnosticArray, 'diagnostics')
-    bus = private_bus()
-    with NodeProcess('mock_robot', [installed_config('mock.yaml')], bus) as robot, \
-            NodeProcess('hardware_bridge', [installed_config('hardware_bridge.yaml'),
-                                            installed_config('mock.yaml')], bus) as process:
+    with SimulatedRobot() as simulated:
+        robot, process = simulated.robot, simulated.bridge
         wait_for(lambda: (lambda s: s is not None and s.level != DiagnosticStatus.ERROR
                           and values(s)['motion_allowed'] == 'true')(
             status(diagnostics, 'hardware_bridge: bridge')), 30.0,

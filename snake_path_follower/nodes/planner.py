@@ -5,15 +5,19 @@ A thin adapter between ROS and `PlannerSession` (planner_session.py, no ROS), wh
 core library's PathFollower and the state machine.
 
 Subscribes:
-    path              nav_msgs/Path in `frame_id` (latched publishers accepted)
+    path              nav_msgs/Path in `frame_id`, from latched (transient local) and volatile
+                      publishers alike: two subscriptions, a message delivered on both counts
+                      once
 Publishes, one of each per step while a motion is on (following, paused: hold, retracting):
     joint_commands    sensor_msgs/JointState joint_<i>_pitch, joint_<i>_yaw (rad, rad/s)
     feed_command      sensor_msgs/JointState `feed` (m, m/s)
 and
     diagnostics       diagnostic_msgs/DiagnosticArray, status `<node name>: planner`, message =
-                      state (idle / following / paused / done / retracting / error); on every
+                      state (idle / following / paused / done / retracting / blocked /
+                      error); blocked: ERROR with where and why (blocked_*); on every
                       change, every 0.1 s at most while moving, every 1 s otherwise
-    ~/markers         visualization_msgs/MarkerArray: path, body, joints
+    ~/markers         visualization_msgs/MarkerArray: path, body, joints, and the preview's
+                      forecast (followable part green, first blocked point red)
 Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
 Parameters: see config/planner.yaml; invalid values are refused with the reason.
 
@@ -31,16 +35,18 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Path
+import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
-    FEED_JOINT, interleave, joint_names, joint_state, path_message_points, PathMessageError)
+    DuplicateDeliveries, FEED_JOINT, interleave, joint_names, joint_state, path_key,
+    PathMessageError, serialized_path_points)
 from snake_path_follower.nodes.planner_session import (
-    ConfigError, ERROR, PlannerConfig, PlannerSession)
-from snake_path_follower.nodes.qos import LATCHED_PATH
+    BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
+from snake_path_follower.nodes.qos import LATCHED_PATH, VOLATILE_PATH
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
@@ -100,6 +106,31 @@ PARAMETERS = {
     'path_tolerance': (DEFAULTS.path_tolerance, ParameterDescriptor(
         description='largest distance (m) from the tip to a new path for it to be joined',
         floating_point_range=_range(1e-6, 1.0))),
+    'infeasible_path': (DEFAULTS.infeasible_path, ParameterDescriptor(
+        description='what a path gets that the preview finds cannot be followed to its end: '
+                    'follow (up to the last safe step, then blocked) or reject (up front)',
+        additional_constraints='follow or reject')),
+    'max_path_poses': (DEFAULTS.max_path_poses, ParameterDescriptor(
+        description='largest number of poses a path may have; a larger one is rejected '
+                    'with the reason before it is read',
+        integer_range=[IntegerRange(from_value=2, to_value=100_000_000, step=1)])),
+    'max_joint_speed': (DEFAULTS.max_joint_speed, ParameterDescriptor(
+        description='largest speed of any joint angle (rad/s): no two consecutive commands '
+                    'differ by more than this x step_period; a step that would is not '
+                    'commanded (blocked)',
+        floating_point_range=_range(1e-6, 100.0))),
+    'max_body_point_speed': (DEFAULTS.max_body_point_speed, ParameterDescriptor(
+        description='largest speed of any body point (m/s), as max_joint_speed',
+        floating_point_range=_range(1e-6, 100.0))),
+    'max_tip_deviation': (DEFAULTS.max_tip_deviation, ParameterDescriptor(
+        description='corridor: largest distance of the tip from the path (m); a step beyond '
+                    'it is not commanded (blocked)',
+        floating_point_range=_range(1e-6, 10.0),
+        additional_constraints='not while the body is out')),
+    'max_body_deviation': (DEFAULTS.max_body_deviation, ParameterDescriptor(
+        description='corridor: largest distance of any body point from the path (m)',
+        floating_point_range=_range(1e-6, 10.0),
+        additional_constraints='not while the body is out')),
 }
 
 
@@ -125,8 +156,11 @@ class Planner(Node):
         self._diagnostics_publisher = self.create_publisher(
             DiagnosticArray, 'diagnostics', 10)
         self._marker_publisher = self.create_publisher(MarkerArray, '~/markers', 10)
-        self.create_subscription(Path, 'path', self._on_path, LATCHED_PATH,
-                                 callback_group=self._path_group)
+        # Latched and volatile publishers alike (qos.py); the second delivery is dropped.
+        self._deliveries = DuplicateDeliveries()
+        for source, qos in (('latched', LATCHED_PATH), ('volatile', VOLATILE_PATH)):
+            self.create_subscription(Path, 'path', functools.partial(self._on_path, source),
+                                     qos, callback_group=self._path_group, raw=True)
         for name, handler in (('~/pause', self._session.pause),
                               ('~/resume', self._session.resume),
                               ('~/retract', self._session.retract),
@@ -142,6 +176,7 @@ class Planner(Node):
         self._marker_version = None
         self._diagnostics_sent = -math.inf
         self._path_received = None
+        self._blocks_logged = 0
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
         config = self._session.config
@@ -181,10 +216,17 @@ class Planner(Node):
 
     # ---------------------------------------------------------------- paths and steps
 
-    def _on_path(self, msg):
+    def _on_path(self, source, data):
+        # Serialized (raw): the positions are read from the bytes (conversions.py), not
+        # through a Python object per pose; in the path callback group, off the step timer.
+        if self._deliveries.is_duplicate(path_key(data), source):
+            return
         self._path_received = time.perf_counter()
+        poses = 0
         try:
-            points = path_message_points(msg, self._session.config.frame_id)
+            config = self._session.config
+            points = serialized_path_points(data, config.frame_id, config.max_path_poses)
+            poses = len(points)
             result = self._session.submit_path(points, emit=self._emit_first)
         except PathMessageError as error:
             result = self._session.reject(str(error))
@@ -194,11 +236,12 @@ class Planner(Node):
             status = self._session.status()
             # Throttled: online planners re-send paths often; diagnostics count every one.
             self.get_logger().info(
-                f'path of {len(msg.poses)} poses accepted ({status["path_length"]:.3f} m '
+                f'path of {poses} poses accepted ({status["path_length"]:.3f} m '
                 f'to follow), {status["state"]}', throttle_duration_sec=LOG_THROTTLE)
         else:
             self.get_logger().warning(f'path rejected: {result.reason}',
                                       throttle_duration_sec=LOG_THROTTLE)
+        self._log_block()
         self._publish_diagnostics()
 
     def _emit_first(self, command):
@@ -210,10 +253,21 @@ class Planner(Node):
     def _on_step(self):
         state = self._session.state
         command = self._session.step(emit=self._publish_command)
+        if self._session.state != state:
+            self._log_block()
         if command is not None and (
                 self._session.state != state
                 or time.monotonic() - self._diagnostics_sent >= STEP_REPORT_PERIOD):
             self._publish_diagnostics()
+
+    def _log_block(self):
+        """Log each stop at a step that was not safe to take once, as an ERROR."""
+        stats = self._session.stats
+        if stats.blocks > self._blocks_logged:
+            self._blocks_logged = stats.blocks
+            block = stats.block
+            if block is not None:
+                self.get_logger().error(block.message)
 
     def _publish_command(self, command):
         stamp = self.get_clock().now().to_msg()
@@ -241,7 +295,7 @@ class Planner(Node):
         stats = status['stats']
         rejected_last = stats.last_rejected_at > stats.last_accepted_at
         level = DiagnosticStatus.OK
-        if status['state'] == ERROR:
+        if status['state'] in (ERROR, BLOCKED):
             level = DiagnosticStatus.ERROR
         elif rejected_last or not stats.converged or stats.clamped_steps:
             level = DiagnosticStatus.WARN
@@ -275,7 +329,31 @@ class Planner(Node):
             'paths_rejected': str(stats.paths_rejected),
             'last_rejected_path': stats.last_rejected,
             'error': stats.error,
+            'blocks': str(stats.blocks),
         }
+        forecast = status['forecast']
+        if forecast is not None:
+            values.update({
+                'forecast': forecast.describe(),
+                'forecast_followable': str(forecast.followable).lower(),
+                'forecast_followable_to_m': f'{forecast.followable_to:.6f}',
+                'forecast_tip_deviation_max_m': f'{forecast.tip_deviation_max:.6g}',
+                'forecast_body_deviation_max_m': f'{forecast.body_deviation_max:.6g}',
+                'forecast_stop_reason': forecast.stop_reason,
+                'forecast_blocked_at_m': f'{forecast.blocked_at:.6f}',
+            })
+        block = stats.block
+        if block is not None:
+            values.update({
+                'blocked_reason': block.message,
+                'blocked_bound': block.violation.bound,
+                'blocked_arc_length_m': f'{block.arc_length:.6f}',
+                'blocked_joint': str(block.violation.joint or block.needed_joint),
+                'blocked_value': f'{block.violation.value:.6g}',
+                'blocked_limit': f'{block.violation.limit:.6g}',
+                'blocked_needed_bend_rad': f'{block.needed_bend:.6f}',
+                'blocked_needed_bend_joint': str(block.needed_joint),
+            })
         self._diagnostics_sent = time.monotonic()
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -293,10 +371,14 @@ class Planner(Node):
         header_stamp = self.get_clock().now().to_msg()
         frame = self._session.config.frame_id
         markers = MarkerArray()
+        followable, blocked = _forecast_points(status)
         specs = (
             ('path', Marker.LINE_STRIP, status['path_points'], 0.003, (0.2, 0.6, 1.0, 0.8)),
             ('body', Marker.LINE_STRIP, status['body_points'], 0.012, (1.0, 0.55, 0.1, 1.0)),
             ('joints', Marker.SPHERE_LIST, status['body_points'], 0.025, (0.9, 0.1, 0.1, 1.0)),
+            # The preview: the part that can be followed (green), the first blocked point (red).
+            ('forecast_followable', Marker.LINE_STRIP, followable, 0.006, (0.1, 0.8, 0.2, 0.9)),
+            ('forecast_blocked', Marker.SPHERE_LIST, blocked, 0.03, (1.0, 0.0, 0.0, 1.0)),
         )
         for marker_id, (ns, kind, points, width, rgba) in enumerate(specs):
             marker = Marker()
@@ -311,6 +393,18 @@ class Planner(Node):
             marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
             markers.markers.append(marker)
         self._marker_publisher.publish(markers)
+
+
+def _forecast_points(status):
+    """Return (the followable part of the path, [the first blocked point]) of the forecast."""
+    forecast, path = status['forecast'], status['path_points']
+    if forecast is None or len(path) < 2:
+        return path[:0], path[:0]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    followable = path[arc <= forecast.followable_to + 1e-9]
+    blocked = (np.asarray([forecast.blocked_point]) if forecast.blocked_point is not None
+               else path[:0])
+    return followable, blocked
 
 
 @functools.lru_cache(maxsize=8)

@@ -13,7 +13,16 @@ States:
     paused      holding the last command (resumes following or retracting)
     done        end of the path or of the feed stroke reached (`stop_reason` says which)
     retracting  feeding back along the traversed path to the entry point (then idle)
+    blocked     the next step could not be taken within the joint limits, continuity and
+                the corridor (core/safety.py): holding the last safe arrangement (commands
+                keep coming, velocity 0); `block` says where and why. Retract, or send a
+                path that can be joined at the tip.
     error       a step failed unexpectedly; nothing is commanded (retract or reset)
+
+Every step is computed on a copy of the follower and checked as it would be commanded (after
+the output clamp) against the previous command; only a step that passes is commanded and
+adopted. So no command breaks a joint limit, jumps beyond the speed bounds or leaves the
+corridor, whatever the path: on a path the snake cannot follow it stops, it does not improvise.
 """
 
 from dataclasses import dataclass, field, fields, replace
@@ -24,18 +33,26 @@ import time
 import numpy as np
 
 from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
-from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
+from snake_path_follower.core import preview, safety
+from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: F401
 
 IDLE = 'idle'
 FOLLOWING = 'following'
 PAUSED = 'paused'
 DONE = 'done'
 RETRACTING = 'retracting'
+BLOCKED = 'blocked'
 ERROR = 'error'
+# States in which the body moves from one step to the next.
+MOVING = (FOLLOWING, RETRACTING)
 
 INTERPOLATIONS = ('triangle', 'proportional')
+INFEASIBLE_PATH = ('follow', 'reject')
 # Below this feed (m) the body counts as retracted (a reset then commands no jump).
 RETRACTED_FEED = 1e-6
+# A path of more points is refused: 100 000 points are 500 m at the 5 mm sampling, or 1 m at
+# 10 micrometres; validating and resampling them takes about 30 ms (bench: large_path).
+DEFAULT_MAX_PATH_POSES = 100_000
 # Angles within this of the limit count as on the limit (rounding of the core's geometry).
 LIMIT_SLACK = 1e-9
 
@@ -60,10 +77,21 @@ class PlannerConfig:
     feed_stroke: float = 0.0
     frame_id: str = 'snake_base'
     path_tolerance: float = 0.01
+    max_path_poses: int = DEFAULT_MAX_PATH_POSES
+    # A path the preview finds cannot be followed to its end: 'follow' it to the last safe
+    # step and stop there (blocked), or 'reject' it up front.
+    infeasible_path: str = 'follow'
+    max_joint_speed: float = safety.DEFAULT_MAX_JOINT_SPEED
+    max_body_point_speed: float = safety.DEFAULT_MAX_BODY_POINT_SPEED
+    max_tip_deviation: float = safety.DEFAULT_MAX_TIP_DEVIATION
+    max_body_deviation: float = safety.DEFAULT_MAX_BODY_DEVIATION
 
-    # What defines the follower: none of it may change while the body is out.
+    # What defines the follower and its corridor: none of it may change while the body is out.
     GEOMETRY = ('link_lengths', 'joint_limit', 'iteration_tolerance', 'max_iterations',
-                'interpolation', 'use_joint_limits', 'sampling_interval', 'feed_stroke')
+                'interpolation', 'use_joint_limits', 'sampling_interval', 'feed_stroke',
+                'max_tip_deviation', 'max_body_deviation', 'frame_id')
+    # The timing of the motion: not while the body moves (following, retracting).
+    TIMING = ('step_period',)
 
     @classmethod
     def names(cls):
@@ -127,7 +155,28 @@ class PlannerConfig:
                          f'got {self.frame_id!r}')
         if not (math.isfinite(self.path_tolerance) and 0.0 < self.path_tolerance <= 1.0):
             found.append(f'path_tolerance must be in (0, 1] m, got {self.path_tolerance}')
+        if self.infeasible_path not in INFEASIBLE_PATH:
+            found.append(f'infeasible_path must be one of {", ".join(INFEASIBLE_PATH)}, got '
+                         f'{self.infeasible_path!r}')
+        if not 2 <= self.max_path_poses <= 100_000_000:
+            found.append(f'max_path_poses must be 2..100000000, got {self.max_path_poses}')
+        for name, high, unit in (('max_joint_speed', 100.0, 'rad/s'),
+                                 ('max_body_point_speed', 100.0, 'm/s'),
+                                 ('max_tip_deviation', 10.0, 'm'),
+                                 ('max_body_deviation', 10.0, 'm')):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= high):
+                found.append(f'{name} must be in (0, {high:g}] {unit}, got {value}')
         return found
+
+    def safety_limits(self):
+        """Return the bounds of one step (core.safety.SafetyLimits) of this configuration."""
+        return safety.SafetyLimits.from_speeds(
+            np.full(len(self.link_lengths), self.joint_limit),
+            max_joint_speed=self.max_joint_speed,
+            max_body_point_speed=self.max_body_point_speed, step_period=self.step_period,
+            max_tip_deviation=self.max_tip_deviation,
+            max_body_deviation=self.max_body_deviation)
 
     def check(self):
         """Raise ConfigError with every problem, or return self."""
@@ -159,6 +208,20 @@ class SubmitResult:
     command: Command = None
 
 
+@dataclass(frozen=True)
+class Block:
+    """Why and where the planner stopped: the step it did not command."""
+
+    violation: safety.Violation
+    arc_length: float         # tip's arc length where it stopped (m along the path)
+    path_length: float        # of the path being followed (m)
+    needed_joint: int         # the joint that needs the largest bend to stay on the path
+    needed_bend: float        # that bend (rad); nan: the path has no point a link ahead
+    joint_limit: float        # rad
+    while_state: str          # following or retracting
+    message: str
+
+
 @dataclass
 class Stats:
     """Counters and last-step figures reported on diagnostics."""
@@ -185,6 +248,8 @@ class Stats:
     last_rejected_at: float = field(default=-math.inf)
     last_accepted_at: float = field(default=-math.inf)
     error: str = ''
+    blocks: int = 0
+    block: Block = None
 
 
 class PlannerSession:
@@ -201,6 +266,9 @@ class PlannerSession:
         self._follower = None
         self._path = None
         self._version = 0
+        self._limits_cache = None
+        self._generation = 0  # paths handed over: a preview belongs to one of them
+        self._forecast = None
         self.stats = Stats()
         self._set_retracted()
 
@@ -230,6 +298,11 @@ class PlannerSession:
             if changed and self._state != IDLE:
                 return (f'{", ".join(changed)} cannot change while the body is out (state '
                         f'{self._state}); retract to the entry point first')
+            timing = [name for name in PlannerConfig.TIMING
+                      if getattr(config, name) != getattr(self._config, name)]
+            if timing and self._state in MOVING:
+                return (f'{", ".join(timing)} cannot change while the body is moving (state '
+                        f'{self._state}); pause first')
             if changed:
                 try:
                     model = self._make_model(config)
@@ -279,11 +352,15 @@ class PlannerSession:
         lock held, so commands reach `emit` in step order whichever thread steps).
         """
         config = self._config
+        if len(points) > config.max_path_poses:
+            return self._reject(f'path has {len(points)} poses, more than max_path_poses '
+                                f'({config.max_path_poses})')
         try:
             target = TargetPath(np.asarray(points, dtype=float))
             path = target.resample(config.sampling_interval)
         except PathError as error:
             return self._reject(str(error))
+        forecast = None
         for attempt in range(3):
             with self._lock:
                 snapshot = self._snapshot()
@@ -291,18 +368,52 @@ class PlannerSession:
                 plan = self._join(snapshot, path, config)
             except PathError as error:
                 return self._reject(str(error))
+            if config.infeasible_path == 'reject' and forecast is None:
+                # Up front, in the caller's thread (the node's path worker), not under the lock.
+                forecast = self._preview(plan, snapshot, config)
+                if not forecast.followable:
+                    return self._reject(f'path not followable (infeasible_path: reject): '
+                                        f'{forecast.describe()}')
             with self._lock:
                 if self._version == snapshot['version']:
-                    return self._hand_over(plan, emit)
-        # Steps keep overtaking the join: do it under the lock (one splice, no resampling).
+                    result = self._hand_over(plan, emit)
+                    break
+        else:
+            # Steps keep overtaking the join: do it under the lock (one splice, no resampling).
+            with self._lock:
+                snapshot = self._snapshot()
+                try:
+                    plan = self._join(snapshot, path, config)
+                except PathError as error:
+                    reason = str(error)
+                else:
+                    result = self._hand_over(plan, emit)
+                    reason = ''
+            if reason:
+                return self._reject(reason)
+        generation = self._generation
+        if forecast is None:
+            # The dry run of the whole path, after the hand-over: the first step is not
+            # delayed, and a newer path cancels it.
+            def cancelled():
+                # Polled every dry-run step: also a moment for the step thread to take the
+                # GIL at once rather than after the interpreter's switch interval (5 ms).
+                time.sleep(0)
+                return self._generation != generation
+
+            forecast = self._preview(plan, snapshot, config, cancelled=cancelled)
         with self._lock:
-            try:
-                plan = self._join(self._snapshot(), path, config)
-            except PathError as error:
-                reason = str(error)
-            else:
-                return self._hand_over(plan, emit)
-        return self._reject(reason)
+            if self._generation == generation:
+                self._forecast = forecast
+                self._version += 1
+        return result
+
+    def _preview(self, plan, snapshot, config, cancelled=None):
+        """Return the core.preview Forecast of following a joined path from the snapshot."""
+        start_arc = 0.0 if plan['kind'] == 'new' else snapshot['tip_arc_length']
+        return preview.preview(plan['follower'], config.safety_limits(), config.joint_limit,
+                               snapshot['body'], config.feed_step, cancelled=cancelled,
+                               start_arc=start_arc)
 
     def reject(self, reason):
         """Record a path refused before it reached the session (e.g. a wrong frame)."""
@@ -322,6 +433,7 @@ class PlannerSession:
             # O(1), and replace_path on the copy builds its own working path.
             'follower': self._follower.copy() if self._follower is not None else None,
             'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
+            'body': preview.body_of(self._pitch, self._yaw, self._body),
         }
 
     def _join(self, snapshot, path, config):
@@ -350,7 +462,9 @@ class PlannerSession:
             follower = PathFollower(
                 self._model, joined, interpolation=config.interpolation,
                 use_joint_limits=config.use_joint_limits,
-                tolerance=config.iteration_tolerance, max_iterations=config.max_iterations)
+                tolerance=config.iteration_tolerance, max_iterations=config.max_iterations,
+                tip_tolerance=config.max_tip_deviation,
+                body_tolerance=config.max_body_deviation)
             return {'kind': 'new', 'path': joined, 'follower': follower}
         joined = snapshot['path'].splice(path, snapshot['tip_arc_length'],
                                          config.path_tolerance)
@@ -378,13 +492,16 @@ class PlannerSession:
             self._tip_arc_length = 0.0
         self._path = plan['path']
         self._version += 1
+        self._generation += 1
+        self._forecast = None  # until the preview of this path is in
         self.stats.paths_accepted += 1
         self.stats.last_accepted_at = self._clock()
         command = None
         nothing_ahead = plan['path'].length - self._tip_arc_length < 1e-9
-        if self._state == IDLE or (self._state == DONE and not nothing_ahead):
+        if self._state in (IDLE, BLOCKED) or (self._state == DONE and not nothing_ahead):
             self._state = FOLLOWING
             self._stop_reason = ''
+            self.stats.block = None
             command = self._step_locked()
             if command is not None and emit is not None:
                 emit(command)
@@ -405,7 +522,7 @@ class PlannerSession:
             return command
 
     def _step_locked(self):
-        if self._state == PAUSED:
+        if self._state in (PAUSED, BLOCKED):
             return self._command(self._pitch, self._yaw, self._feed)
         if self._state == FOLLOWING:
             increment = self._config.feed_step
@@ -415,14 +532,20 @@ class PlannerSession:
             return None
         started = self._clock()
         try:
-            arrangement = self._follower.step(increment)
+            arrangement, trial, body, violation = safety.evaluate_step(
+                self._follower, increment, self._safety_limits(), self._last_body(),
+                self._config.joint_limit)
         except Exception as error:  # noqa: B902 - any failure stops the motion, not the node
             self._state = ERROR
             self.stats.error = f'step failed: {type(error).__name__}: {error}'
             self._version += 1
             return None
+        if violation is not None:
+            self._block(violation, arrangement)
+            return self._command(self._pitch, self._yaw, self._feed)
+        self._follower = trial
         elapsed = self._clock() - started
-        command = self._apply(arrangement, elapsed)
+        command = self._apply(arrangement, body, elapsed)
         if self._follower.done:
             self._stop_reason = self._follower.stop_reason
             if self._state == RETRACTING:
@@ -439,10 +562,47 @@ class PlannerSession:
             self._feed = 0.0
             self._tip_arc_length = 0.0
 
-    def _apply(self, arrangement, elapsed):
-        """Record a step's arrangement (lock held) and turn it into a safe Command."""
+    def _safety_limits(self):
+        limits = self._limits_cache
+        if limits is None or limits[0] is not self._config:
+            limits = self._limits_cache = (self._config, self._config.safety_limits())
+        return limits[1]
+
+    def _last_body(self):
+        return safety.Body(self._pitch, self._yaw, self._body)
+
+    def _block(self, violation, arrangement):
+        """Stop at the last safe arrangement (lock held) and record why and where."""
         config = self._config
-        pitch, yaw, _ = clamp_to_cone(arrangement.pitch, arrangement.yaw, config.joint_limit)
+        needed = self._follower.unlimited_bending(arrangement.base_displacement)
+        if needed is None:
+            joint, bend = 0, math.nan
+            need = ('the path has no point a link length ahead of a joint there (it coils '
+                    'tighter than a link)')
+        else:
+            joint = int(np.argmax(needed)) + 1
+            bend = float(needed[joint - 1])
+            verb = 'would need' if bend > config.joint_limit else 'needs at most'
+            need = (f'to stay on the path joint {joint} {verb} a bend of '
+                    f'{math.degrees(bend):.2f} deg (joint_limit '
+                    f'{math.degrees(config.joint_limit):.2f} deg)')
+        length = self._path.length if self._path is not None else 0.0
+        while_state = self._state
+        message = (f'blocked while {while_state} at arc length {self._tip_arc_length:.4f} m '
+                   f'of {length:.4f} m: {violation.describe()}; {need}. Holding the last '
+                   'safe arrangement: retract, or send a path that can be joined at the tip')
+        self.stats.blocks += 1
+        self.stats.block = Block(violation, self._tip_arc_length, length, joint, bend,
+                                 config.joint_limit, while_state, message)
+        self._resume_state = while_state
+        self._state = BLOCKED
+        self._stop_reason = f'blocked: {violation.bound}'
+        self._version += 1
+
+    def _apply(self, arrangement, body, elapsed):
+        """Record a checked step (lock held) and turn it into its Command."""
+        config = self._config
+        pitch, yaw = body.pitch, body.yaw
         feed = float(np.clip(arrangement.base_displacement, 0.0, config.stroke))
         stats = self.stats
         stats.steps += 1
@@ -453,8 +613,8 @@ class PlannerSession:
         stats.compute_time = elapsed
         stats.max_compute_time = max(stats.max_compute_time, elapsed)
         stats.total_compute_time += elapsed
-        stats.tip_deviation = float(arrangement.tip_deviation)
-        stats.body_deviation = float(arrangement.body_deviation)
+        stats.tip_deviation = body.tip_deviation
+        stats.body_deviation = body.body_deviation
         stats.max_tip_deviation = max(stats.max_tip_deviation, stats.tip_deviation)
         stats.max_body_deviation = max(stats.max_body_deviation, stats.body_deviation)
         excess = bending_of(np.asarray(arrangement.pitch), np.asarray(arrangement.yaw))
@@ -464,7 +624,7 @@ class PlannerSession:
         change = np.concatenate([np.abs(pitch - self._pitch), np.abs(yaw - self._yaw)])
         stats.max_joint_change = max(stats.max_joint_change, float(np.max(change, initial=0)))
         command = self._command(pitch, yaw, feed)
-        self._body = np.asarray(arrangement.points, dtype=float)
+        self._body = np.asarray(body.points, dtype=float)
         self._tip_arc_length = float(arrangement.tip_arc_length)
         self._version += 1
         return command
@@ -504,6 +664,9 @@ class PlannerSession:
                 return True, f'resumed {self._state}'
             if self._state in (FOLLOWING, RETRACTING):
                 return True, f'already {self._state}'
+            if self._state == BLOCKED:
+                return False, ('blocked: the next step is not safe to take; retract, or send '
+                               'a path that can be joined at the tip')
             return False, f'nothing to resume: state is {self._state}'
 
     def retract(self):
@@ -515,6 +678,7 @@ class PlannerSession:
                 return False, f'no traversed path to retract along (state {self._state})'
             self._state = RETRACTING
             self._stop_reason = ''
+            self.stats.block = None
             self._version += 1
             return True, 'retracting along the traversed path'
 
@@ -529,6 +693,7 @@ class PlannerSession:
             self._stop_reason = ''
             self._follower = None
             self._path = None
+            self._forecast = None
             self._set_retracted()
             self.stats = Stats()
             self._version += 1
@@ -563,4 +728,5 @@ class PlannerSession:
                 'pitch': self._pitch.copy(),
                 'yaw': self._yaw.copy(),
                 'version': self._version,
+                'forecast': self._forecast,
             }
