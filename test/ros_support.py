@@ -2,8 +2,8 @@
 What the ROS tests share: spinning nodes in-process, recording topics, installed executables.
 
 Two ways a test talks to the nodes:
-- in-process: `RosHarness` owns an rclpy context, a helper node and a multi-threaded executor
-  spinning in a thread; the node under test is added to the same executor.
+- in-process: `RosHarness` owns an rclpy context and a helper node; each node, the one under
+  test too, spins in a thread of its own with the executor its process would use.
 - as a real subprocess started from the installed executable, exactly as `ros2 run` would:
   `NodeProcess` (found through the ament index of the install space that colcon sources).
 
@@ -14,11 +14,11 @@ import threading
 import time
 
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 # Re-exported for the tests: the package's own subprocess runner and QoS profiles.
 from snake_path_follower.node_processes import (  # noqa: F401
     installed_config, installed_executable, NodeProcess, private_bus, SimulatedRobot)
 from snake_path_follower.nodes.qos import LATCHED_PATH  # noqa: F401
+from snake_path_follower.nodes.spin import make_executor
 
 
 def wait_for(predicate, timeout, interval=0.01, what='condition'):
@@ -67,27 +67,46 @@ class Recording:
 
 
 class RosHarness:
-    """An rclpy context with a helper node, spun by a multi-threaded executor in a thread."""
+    """
+    An rclpy context with a helper node; every node spins in a thread of its own.
+
+    Each node gets the executor its own process would give it (nodes/spin.py make_executor),
+    so a test exercises the node as `ros2 run` does, and one node's callbacks never wait for
+    another's (the helper's recordings, the node under test).
+    """
 
     def __init__(self, name='test_harness'):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: B902 - the executor stops when the context shuts down
-            pass
+        self._spinning = []  # (executor, thread)
+        self.node = self.add_node(rclpy.create_node(name, context=self.context))
 
     def add_node(self, node):
-        """Spin `node` (created with `context=harness.context`) in the same executor."""
-        self.executor.add_node(node)
+        """Spin `node` (created with `context=harness.context`) in its own executor thread."""
+        executor = make_executor(node, context=self.context)
+        executor.add_node(node)
+        thread = threading.Thread(target=self._spin, args=(executor,), daemon=True,
+                                  name=f'spin_{node.get_name()}')
+        thread.start()
+        self._spinning.append((executor, thread))
         return node
+
+    def remove_node(self, node):
+        """Stop spinning `node` (the caller destroys it)."""
+        for entry in list(self._spinning):
+            executor, thread = entry
+            if node in executor.get_nodes():
+                executor.shutdown(timeout_sec=2.0)
+                executor.remove_node(node)
+                thread.join(timeout=5.0)
+                self._spinning.remove(entry)
+
+    @staticmethod
+    def _spin(executor):
+        try:
+            executor.spin()
+        except Exception:  # noqa: B902 - the executor stops when the context shuts down
+            pass
 
     def record(self, msg_type, topic, qos=10):
         """Subscribe `topic` and return the Recording its messages go to."""
@@ -112,8 +131,11 @@ class RosHarness:
                  what=f'{count} subscriber(s) on {publisher.topic_name}')
 
     def shutdown(self):
-        self.executor.shutdown(timeout_sec=2.0)
-        for node in list(self.executor.get_nodes()):
-            node.destroy_node()
+        for executor, _ in self._spinning:
+            executor.shutdown(timeout_sec=2.0)
+        for executor, _ in self._spinning:
+            for node in list(executor.get_nodes()):
+                node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
+        for _, thread in self._spinning:
+            thread.join(timeout=5.0)

@@ -64,6 +64,6 @@ def test_closed_loop_in_the_bridge_removes_the_stretch_and_reports_the_correctio
         assert float(status['closed_loop_max_error_rad']) < 0.02 * np.max(np.abs(POSE))
         ros.node.destroy_timer(timer)
     finally:
-        ros.executor.remove_node(bridge)
+        ros.remove_node(bridge)
         bridge.destroy_node()
         robot.stop()

@@ -65,7 +65,7 @@ def bridges(ros):
         return node, robot
     yield start
     for node, robot in started:
-        ros.executor.remove_node(node)
+        ros.remove_node(node)
         node.destroy_node()
         robot.stop()
 

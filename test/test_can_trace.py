@@ -82,7 +82,7 @@ def test_the_bridge_traces_the_whole_canopen_conversation(ros, tmp_path):
         wait_for(lambda: node.master.snapshot().motion_allowed, 10.0, what='drives enabled')
         time.sleep(0.3)  # a few control cycles with enabled drives
     finally:
-        ros.executor.remove_node(node)
+        ros.remove_node(node)
         node.destroy_node()
         robot.stop()
     read = frames(trace)

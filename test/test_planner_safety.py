@@ -333,3 +333,27 @@ def test_infeasible_paths_rejected_up_front_when_so_configured():
     assert session.status()['forecast'].followable
     with pytest.raises(Exception, match='infeasible_path'):
         PlannerConfig(infeasible_path='maybe').check()
+
+
+def test_a_newer_path_waiting_stops_the_dry_run_and_supersedes_a_path_checked_up_front():
+    polls = []
+
+    def newer_after(count):
+        def newer_waiting():
+            polls.append(1)
+            return len(polls) > count
+        return newer_waiting
+
+    points = scenarios.s_bend().resample(0.005).points
+    strict = PlannerSession(PlannerConfig(infeasible_path='reject'))
+    result = strict.submit_path(points, newer_waiting=newer_after(20))
+    assert result.superseded and not result.accepted and strict.state == IDLE
+    stats = strict.status()['stats']
+    assert (stats.paths_superseded, stats.paths_rejected, stats.commands) == (1, 0, 0)
+    # Following as it comes: the path is taken up at once, only its forecast is cut short.
+    polls.clear()
+    session = PlannerSession(PlannerConfig())
+    result = session.submit_path(points, newer_waiting=newer_after(20))
+    assert result.accepted and session.state == FOLLOWING
+    forecast = session.status()['forecast']
+    assert forecast.stop_reason == 'cancelled' and forecast.steps == 20

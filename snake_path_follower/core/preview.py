@@ -7,7 +7,7 @@ definition of a step. The forecast is therefore what the follow will do, step fo
 long as nothing else changes (a new path, a pause does not change it, a parameter may):
 followable to arc length s, the largest tip and body deviation on the way, and the first
 step that would break a bound, with why. numpy only, no ROS; the planner runs it in its path
-worker, never in the step timer.
+thread (nodes/path_intake.py), never in the step timer.
 """
 
 from dataclasses import dataclass
@@ -16,6 +16,8 @@ import math
 import numpy as np
 
 from snake_path_follower.core import safety
+
+CANCELLED = 'cancelled'  # the stop_reason of a dry run stopped by its caller
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,7 @@ class Forecast:
 
     def describe(self):
         """Return the forecast in one line."""
-        if self.stop_reason == 'cancelled':
+        if self.stop_reason == CANCELLED:
             return 'preview cancelled (a newer path arrived)'
         head = (f'followable to arc length {self.followable_to:.4f} m of '
                 f'{self.path_length:.4f} m in {self.steps} steps (tip within '
@@ -68,7 +70,7 @@ def preview(follower, limits, joint_limit, previous, feed_step, *, max_steps=Non
     steps = 0
     while steps < max_steps:
         if cancelled is not None and cancelled():
-            return Forecast(False, tip_arc, path_length, steps, tip_max, body_max, 'cancelled')
+            return Forecast(False, tip_arc, path_length, steps, tip_max, body_max, CANCELLED)
         arrangement, trial, body, violation = safety.evaluate_step(
             current, feed_step, limits, previous, joint_limit)
         if violation is not None:

@@ -84,6 +84,9 @@ class _Log:
 class HardwareBridge(Node):
     """Bridges the planner's commands to the drives and the measured state back to ROS."""
 
+    # The enable service waits (up to ENABLE_WAIT) for the drives: threads for the rest.
+    EXECUTOR_THREADS = 4
+
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.config = declare_bus_config(self)  # with the robot description (config.robot)

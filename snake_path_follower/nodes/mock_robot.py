@@ -137,7 +137,7 @@ class MockRobotNode(Node):
 
 
 def main(args=None):
-    return run_node(MockRobotNode, NODE_NAME, args, threads=2, start_errors={
+    return run_node(MockRobotNode, NODE_NAME, args, start_errors={
         (ConfigError, DescriptionError, *PARAMETER_ERRORS): 'invalid parameters',
         (OSError, can.CanError): 'cannot open the CAN bus',
     })

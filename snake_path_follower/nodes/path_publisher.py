@@ -112,7 +112,7 @@ class PathPublisher(Node):
 
 
 def main(args=None):
-    return run_node(PathPublisher, 'path_publisher', args, threads=1,
+    return run_node(PathPublisher, 'path_publisher', args,
                     start_errors={(PathFileError,): 'cannot publish a path'})
 
 

@@ -26,10 +26,12 @@ Services (std_srvs/Trigger): ~/pause, ~/resume, ~/retract, ~/reset.
 Parameters: the robot description `robot.*` (read-only; nodes/robot_parameters.py) and the
 planner's own, see config/robot.yaml; invalid values are refused with the reason.
 
-The step timer, the path subscription, the services and the reports each have their own
-callback group; with the MultiThreadedExecutor of `main` a path being validated and resampled
-never delays a step. A path that starts a motion gets its first step computed and published
-in the path callback, so the first command follows the path by about one step's compute time.
+Threads: the callbacks (step timer, path and robot subscriptions, services, reports) are all
+short and run one at a time in a single-threaded executor. The work on a path (joining,
+resampling, the dry run of the whole of it) runs in the path thread (path_intake.py), so it
+never delays a step and a newer path supersedes a waiting one. A path that starts a motion
+gets its first step computed and published by the path thread at once, so the first command
+follows the path by about one step's compute time.
 """
 
 import functools
@@ -43,12 +45,12 @@ from nav_msgs.msg import Path
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
     DuplicateDeliveries, FEED_JOINT, interleave, joint_names, joint_state, path_key,
     PathMessageError, serialized_path_points)
+from snake_path_follower.nodes.path_intake import PathIntake
 from snake_path_follower.nodes.planner_robot import RobotLink
 from snake_path_follower.nodes.planner_session import (
     BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
@@ -135,6 +137,8 @@ PARAMETERS = {
 class Planner(Node):
     """Turns nav_msgs/Path input into joint and feed commands within the joint limits."""
 
+    EXECUTOR_THREADS = 1  # every callback is short (see the module's docstring)
+
     def __init__(self, **kwargs):
         super().__init__('planner', **kwargs)
         # The robot: the same `robot.*` parameters, by the same rules, as the bridge's.
@@ -146,10 +150,8 @@ class Planner(Node):
         self._session.warm_up()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._step_group = MutuallyExclusiveCallbackGroup()
-        self._path_group = MutuallyExclusiveCallbackGroup()
-        self._service_group = MutuallyExclusiveCallbackGroup()
-        self._report_group = MutuallyExclusiveCallbackGroup()
+        self._intake = PathIntake(self._take_path, self._on_path_error,
+                                  name=f'{self.get_name()}_paths')
 
         self._joint_publisher = self.create_publisher(JointState, 'joint_commands', 10)
         self._feed_publisher = self.create_publisher(JointState, 'feed_command', 10)
@@ -160,24 +162,20 @@ class Planner(Node):
         self._deliveries = DuplicateDeliveries()
         for source, qos in (('latched', LATCHED_PATH), ('volatile', VOLATILE_PATH)):
             self.create_subscription(Path, 'path', functools.partial(self._on_path, source),
-                                     qos, callback_group=self._path_group, raw=True)
+                                     qos, raw=True)
         for name, handler in (('~/pause', self._session.pause),
                               ('~/resume', self._session.resume),
                               ('~/retract', self._session.retract),
                               ('~/reset', self._session.reset)):
-            self.create_service(Trigger, name, functools.partial(self._on_trigger, handler),
-                                callback_group=self._service_group)
-        self._step_timer = self.create_timer(
-            self._session.config.step_period, self._on_step, callback_group=self._step_group)
-        self.create_timer(REPORT_PERIOD, self._publish_diagnostics,
-                          callback_group=self._report_group)
-        self.create_timer(MARKER_PERIOD, self._publish_markers,
-                          callback_group=self._report_group)
+            self.create_service(Trigger, name, functools.partial(self._on_trigger, handler))
+        self._step_timer = self.create_timer(self._session.config.step_period, self._on_step)
+        self.create_timer(REPORT_PERIOD, self._publish_diagnostics)
+        self.create_timer(MARKER_PERIOD, self._publish_markers)
         # Last of __init__'s subscriptions: the interlock is on before anything can move.
         self._robot = RobotLink(self, self._session, self._description)
         self._marker_version = None
+        self._marker_path = (None, [])  # the path's points and their marker points
         self._diagnostics_sent = -math.inf
-        self._path_received = None
         self._blocks_logged = 0
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
@@ -223,38 +221,61 @@ class Planner(Node):
         if self._robot.defer_path((source, data), lambda args: self._on_path(*args)):
             return  # a journal is being compared with the robot: the path waits for it
         # Serialized (raw): the positions are read from the bytes (conversions.py), not
-        # through a Python object per pose; in the path callback group, off the step timer.
+        # through a Python object per pose. The rest of the work is the path thread's.
         if self._deliveries.is_duplicate(path_key(data), source):
             return
-        self._path_received = time.perf_counter()
-        poses = 0
+        received = time.perf_counter()
+        config = self._session.config
         try:
-            config = self._session.config
             points = serialized_path_points(data, config.frame_id, config.max_path_poses)
-            poses = len(points)
-            result = self._session.submit_path(points, emit=self._emit_first)
         except PathMessageError as error:
-            result = self._session.reject(str(error))
+            self._report_path(self._session.reject(str(error)), 0)
+            return
+        if self._intake.offer((points, received)):
+            self._session.supersede()
+            self.get_logger().info('a path waiting to be taken up was superseded by a newer '
+                                   'one', throttle_duration_sec=LOG_THROTTLE)
+
+    def _take_path(self, item):
+        """In the path thread: join, preview and hand over one path (the newest)."""
+        points, received = item
+
+        def emit_first(command):
+            # A motion's first step: at once, and the step period restarts from now.
+            self._step_timer.reset()
+            self._publish_command(command)
+            self.first_command_latency = time.perf_counter() - received
+
+        try:
+            result = self._session.submit_path(points, emit=emit_first,
+                                               newer_waiting=self._intake.newer_waiting)
         except Exception as error:  # noqa: B902 - a bad path must never stop the node
             result = self._session.reject(f'path not usable: {type(error).__name__}: {error}')
         self._robot.write_journal()
+        self._report_path(result, len(points))
+
+    def _on_path_error(self, error):
+        self.get_logger().error(f'path thread: {type(error).__name__}: {error}')
+
+    def _report_path(self, result, poses):
         if result.accepted:
             status = self._session.status()
             # Throttled: online planners re-send paths often; diagnostics count every one.
             self.get_logger().info(
                 f'path of {poses} poses accepted ({status["path_length"]:.3f} m '
                 f'to follow), {status["state"]}', throttle_duration_sec=LOG_THROTTLE)
+        elif result.superseded:
+            self.get_logger().info(f'path of {poses} poses superseded by a newer one while '
+                                   'it was checked', throttle_duration_sec=LOG_THROTTLE)
         else:
             self.get_logger().warning(f'path rejected: {result.reason}',
                                       throttle_duration_sec=LOG_THROTTLE)
         self._log_block()
         self._publish_diagnostics()
 
-    def _emit_first(self, command):
-        """Publish a motion's first step at once and restart the step period from now."""
-        self._step_timer.reset()
-        self._publish_command(command)
-        self.first_command_latency = time.perf_counter() - self._path_received
+    def destroy_node(self):
+        self._intake.stop()
+        return super().destroy_node()
 
     def _on_step(self):
         state = self._session.state
@@ -336,6 +357,7 @@ class Planner(Node):
             'max_joint_change_rad': f'{stats.max_joint_change:.6g}',
             'paths_accepted': str(stats.paths_accepted),
             'paths_rejected': str(stats.paths_rejected),
+            'paths_superseded': str(stats.paths_superseded),
             'last_rejected_path': stats.last_rejected,
             'error': stats.error,
             **robot_values,
@@ -373,6 +395,12 @@ class Planner(Node):
             values=[KeyValue(key=k, value=v) for k, v in values.items()]))
         self._diagnostics_publisher.publish(msg)
 
+    def _path_marker_points(self, points):
+        """Return the path's marker points, converted once per path (it may have 100 000)."""
+        if self._marker_path[0] is not points:
+            self._marker_path = (points, _points(points))
+        return self._marker_path[1]
+
     def _publish_markers(self):
         status = self._session.status()
         if status['version'] == self._marker_version:
@@ -400,7 +428,8 @@ class Planner(Node):
             marker.scale.x = marker.scale.y = marker.scale.z = width
             marker.color.r, marker.color.g, marker.color.b, marker.color.a = rgba
             marker.lifetime = Duration()
-            marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
+            marker.points = self._path_marker_points(points) if ns == 'path' else _points(
+                points)
             markers.markers.append(marker)
         self._marker_publisher.publish(markers)
 
@@ -422,6 +451,10 @@ def _forecast_points(status):
     blocked = (np.asarray([forecast.blocked_point]) if forecast.blocked_point is not None
                else path[:0])
     return followable, blocked
+
+
+def _points(points):
+    return [Point(x=x, y=y, z=z) for x, y, z in np.asarray(points, dtype=float).tolist()]
 
 
 @functools.lru_cache(maxsize=8)

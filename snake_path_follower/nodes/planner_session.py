@@ -2,10 +2,11 @@
 The planner's logic without ROS: configuration checks, path joining and the state machine.
 
 `PlannerSession` owns the core `PathFollower` and is safe to call from several threads: the
-step timer calls `step()`, the path callback calls `submit_path()`, the services call
-`pause()`, `resume()`, `retract()`, `reset()`. Everything expensive about a new path
-(validation, equal-chord resampling, splicing onto the traversed path) runs in the caller's
-thread without the lock; only the hand-over takes it, so a step never waits for a whole path.
+step timer calls `step()`, the node's path thread (nodes/path_intake.py) calls
+`submit_path()`, the services call `pause()`, `resume()`, `retract()`, `reset()`. Everything
+expensive about a new path (validation, equal-chord resampling, splicing onto the traversed
+path, the dry run) runs in the caller's thread without the lock; only the hand-over takes it,
+so a step never waits for a whole path.
 
 States:
     idle        body retracted at the entry point, no path
@@ -209,6 +210,8 @@ class SubmitResult:
     reason: str = ''
     # The first step's command when the path started a motion (publish it right away).
     command: Command = None
+    # Not taken up because a newer path came (neither accepted nor rejected).
+    superseded: bool = False
 
 
 @dataclass(frozen=True)
@@ -247,6 +250,7 @@ class Stats:
     max_joint_change: float = 0.0
     paths_accepted: int = 0
     paths_rejected: int = 0
+    paths_superseded: int = 0  # replaced by a newer path before they were taken up
     last_rejected: str = ''
     last_rejected_at: float = field(default=-math.inf)
     last_accepted_at: float = field(default=-math.inf)
@@ -349,14 +353,17 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- paths
 
-    def submit_path(self, points, emit=None):
+    def submit_path(self, points, emit=None, newer_waiting=None):
         """
         Validate, resample and join a new path (N x 3 m); SubmitResult says what happened.
 
         When the path starts a motion (from idle or done), the first step is computed at once,
         under the same lock as the hand-over, and passed to `emit(command)` (called with the
         lock held, so commands reach `emit` in step order whichever thread steps).
+        newer_waiting(): polled by the dry run; True stops it, as a newer path makes this
+        one's forecast moot (with infeasible_path 'reject' the path is then superseded).
         """
+        newer_waiting = newer_waiting or (lambda: False)
         config = self._config
         if len(points) > config.max_path_poses:
             return self._reject(f'path has {len(points)} poses, more than max_path_poses '
@@ -375,8 +382,10 @@ class PlannerSession:
             except PathError as error:
                 return self._reject(str(error))
             if config.infeasible_path == 'reject' and forecast is None:
-                # Up front, in the caller's thread (the node's path worker), not under the lock.
-                forecast = self._preview(plan, snapshot, config)
+                # Up front, in the caller's thread (the node's path thread), not under the lock.
+                forecast = self._preview(plan, snapshot, config, cancelled=newer_waiting)
+                if forecast.stop_reason == preview.CANCELLED:
+                    return self.supersede()
                 if not forecast.followable:
                     return self._reject(f'path not followable (infeasible_path: reject): '
                                         f'{forecast.describe()}')
@@ -405,7 +414,7 @@ class PlannerSession:
                 # Polled every dry-run step: also a moment for the step thread to take the
                 # GIL at once rather than after the interpreter's switch interval (5 ms).
                 time.sleep(0)
-                return self._generation != generation
+                return self._generation != generation or newer_waiting()
 
             forecast = self._preview(plan, snapshot, config, cancelled=cancelled)
         with self._lock:
@@ -424,6 +433,12 @@ class PlannerSession:
     def reject(self, reason):
         """Record a path refused before it reached the session (e.g. a wrong frame)."""
         return self._reject(reason)
+
+    def supersede(self):
+        """Record a path dropped for a newer one before it was taken up."""
+        with self._lock:
+            self.stats.paths_superseded += 1
+        return SubmitResult(False, 'superseded by a newer path', superseded=True)
 
     def _reject(self, reason):
         with self._lock:

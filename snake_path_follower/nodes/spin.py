@@ -17,7 +17,23 @@ from rclpy.executors import SingleThreadedExecutor
 PARAMETER_ERRORS = (InvalidParameterTypeException, InvalidParameterValueException)
 
 
-def run_node(make_node, name, args=None, *, start_errors=None, threads=4):
+def make_executor(node, context=None):
+    """
+    Return the executor `node` is spun with: its class's EXECUTOR_THREADS (default 1).
+
+    One thread, the single-threaded executor, is the default: rclpy's MultiThreadedExecutor
+    rebuilds its wait set in a busy loop whenever a callback of a mutually exclusive group
+    runs while another entity of that group is ready, and that loop takes the GIL from
+    everything else in the process. A node with callbacks that block (the bridge's enable
+    service waits for the drives) asks for more threads.
+    """
+    threads = getattr(node, 'EXECUTOR_THREADS', 1)
+    if threads == 1:
+        return SingleThreadedExecutor(context=context)
+    return MultiThreadedExecutor(num_threads=threads, context=context)
+
+
+def run_node(make_node, name, args=None, *, start_errors=None):
     """
     Create a node with `make_node()`, spin it until shutdown and clean up; return the exit code.
 
@@ -25,8 +41,7 @@ def run_node(make_node, name, args=None, *, start_errors=None, threads=4):
 
     start_errors maps exception types raised while the node is created to the words the log
     puts before the reason, e.g. {(ConfigError, *PARAMETER_ERRORS): 'invalid parameters'}.
-    threads: the multi-threaded executor's threads, so that each callback group of the node
-    (step timer, subscriptions, services) can run without waiting for the others.
+    The executor is the node's own (make_executor).
     """
     start_errors = dict(start_errors or {})
     rclpy.init(args=args)
@@ -38,9 +53,7 @@ def run_node(make_node, name, args=None, *, start_errors=None, threads=4):
         # otherwise stop the timers and the CAN thread for tens of milliseconds.
         gc.collect()
         gc.freeze()
-        # One thread: the single-threaded executor (rclpy warns about a multi-threaded one).
-        executor = SingleThreadedExecutor() if threads == 1 else MultiThreadedExecutor(
-            num_threads=threads)
+        executor = make_executor(node)
         executor.add_node(node)
         executor.spin()
     except tuple(t for types in start_errors for t in types) as error:
