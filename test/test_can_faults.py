@@ -180,6 +180,33 @@ def test_an_encoder_emcy_blocks_motion_until_the_encoder_clears_it_and_enable_sa
         rig.close()
 
 
+@pytest.mark.parametrize('node_id', [1, 33])  # the first drive, an encoder module
+def test_a_node_that_boots_after_its_configuration_is_configured_again(node_id, caplog):
+    # A device powered up late or power-cycled is back at its EDS defaults: no heartbeat,
+    # no PDOs. Before, the master kept 'stale: heartbeat lost' for ever (seen at start-up
+    # of the simulated robot in its own process, about 1 in 4 on a loaded machine).
+    rig = SteppedRig()
+    caplog.set_level(logging.INFO, logger='snake_path_follower.hardware.drive_master')
+    try:
+        rig.sync(20)
+        rig.enable()
+        caplog.clear()
+        rig.mock.reboot(node_id)
+        rig.sync_until(lambda: _fault_message(rig, node_id), 5, 'the boot-up reported')
+        # Still configuring, or configured and not yet heard operational: either way held.
+        message = _fault_message(rig, node_id)
+        assert 'booted' in message or 'not operational' in message, message
+        assert not rig.master.snapshot().motion_allowed
+        rig.sync_until(rig.enabled, 100, 'motion possible again once it is configured')
+        assert not _fault_message(rig, node_id)
+        node = next(n for n in rig.master.snapshot().nodes if n.node_id == node_id)
+        assert node.configured and node.nmt_state == ol.NMT_STATE_OPERATIONAL
+        said = [r.getMessage() for r in caplog.records if f'(node {node_id})' in r.getMessage()]
+        assert any('configured again' in m for m in said), said
+    finally:
+        rig.close()
+
+
 @pytest.mark.filterwarnings('ignore::pytest.PytestUnhandledThreadExceptionWarning')
 def test_sync_send_errors_are_counted_reported_and_logged_once(caplog):
     rig = Rig(bus_class=FailingSyncBus)

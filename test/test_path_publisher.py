@@ -90,5 +90,5 @@ def test_installed_publisher_exits_with_the_reason_for_a_bad_scenario():
 def test_installed_publisher_starts_without_executor_warnings():
     with NodeProcess('path_publisher', parameters={'scenario': 's_bend'}) as process:
         wait_for(lambda: 'path from s_bend' in process.output(), 30.0, what='the path')
-        assert process.stop() == 0
+        assert process.stop() == 0, process.output()
         assert 'Warning' not in process.output() and 'single thread' not in process.output()

@@ -9,11 +9,16 @@ Threads and who owns what:
   Python loop; where python-can's own thread sends it, its send errors come to `_on_sync_error`
   (counted, the task keeps trying every period) instead of ending the task;
 - canopen's Notifier thread only receives: TPDOs, heartbeats and EMCYs are decoded and handed
-  over under `self._lock`; nothing there sends or blocks.
+  over under `self._lock`; nothing there sends or blocks;
+- the configurer thread sends only to a node that booted after it was configured (its SDO
+  configuration again, then NMT start for that node); canopen's send lock orders its frames
+  with the control thread's.
 
 Start-up (`start`): NMT pre-operational (broadcast), per node SDO configuration (heartbeat
 time, PDO mapping and transmission types, CSP mode, 0x60C2 = SYNC period, quick stop option,
-software position limits), NMT start (broadcast), SYNC, control thread. The drive state machine
+software position limits), NMT start (broadcast), SYNC, control thread. A boot-up message
+from a node after that (powered up late, power cycled, reset: its object dictionary is back at
+the EDS defaults) makes it stale until it is configured and started again. The drive state machine
 is then walked by PDO, all drives at once (`object_layout.next_controlword`), never by the
 blocking BaseNode402 setters.
 
@@ -91,6 +96,7 @@ class NodeStatus:
     kind: str
     configured: bool = False
     config_error: str = ''
+    boots: int = 0  # boot-up messages seen: each one undoes the SDO configuration
     statusword: Optional[int] = None
     position: Optional[int] = None
     previous_position: Optional[int] = None
@@ -209,6 +215,11 @@ class DriveMaster:
         self.late_cycles = 0
         self._sample_time = None
         self._last_cycle = None
+        # A node that boots after it was configured (powered up late, power cycled, reset)
+        # is configured again by a thread of its own: SDO transfers block for round trips.
+        self._configurers = {}  # node id -> configure(node)
+        self._reconfigure = threading.Event()
+        self._configurer_thread = None
 
     # --- life cycle ----------------------------------------------------------------------
     def start(self):
@@ -241,11 +252,14 @@ class DriveMaster:
             self._subscribe(encoder.node_id, encoder.tpdo_cob_id, self.encoders[i],
                             self._on_encoder_tpdo)
         self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_PRE_OPERATIONAL, 0]))
-        for i, drive in enumerate(c.drives):
-            self._configure(self.drives[i], lambda node, d=drive: self._configure_drive(node, d))
-        for i, encoder in enumerate(c.encoders):
-            self._configure(self.encoders[i],
-                            lambda node, e=encoder: self._configure_encoder(node, e))
+        for drive in c.drives:
+            self._configurers[drive.node_id] = (
+                lambda node, d=drive: self._configure_drive(node, d))
+        for encoder in c.encoders:
+            self._configurers[encoder.node_id] = (
+                lambda node, e=encoder: self._configure_encoder(node, e))
+        for status in self.drives + self.encoders:
+            self._configure(status)
         self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START, 0]))
         self._started_at = self._clock()
         if self._sync_producer:
@@ -253,6 +267,9 @@ class DriveMaster:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name='drive_master', daemon=True)
         self._thread.start()
+        self._configurer_thread = threading.Thread(
+            target=self._reconfigure_booted, name='drive_master_configurer', daemon=True)
+        self._configurer_thread.start()
 
     def stop(self):
         """Disable the drives (best effort), stop SYNC and the control thread, disconnect."""
@@ -263,6 +280,9 @@ class DriveMaster:
                 self._answers.notify_all()
             self._thread.join(timeout=2.0)
             self._thread = None
+            self._reconfigure.set()
+            self._configurer_thread.join(timeout=2.0)
+            self._configurer_thread = None
             for i, drive in enumerate(self.config.drives):
                 target = self._targets[i] if self._targets[i] is not None else 0
                 try:
@@ -357,18 +377,47 @@ class DriveMaster:
         self._health_callbacks.append(callback)
 
     # --- SDO configuration ---------------------------------------------------------------
-    def _configure(self, status, configure):
+    def _configure(self, status):
+        """
+        Configure one node by SDO (two attempts); True when it is configured.
+
+        A boot-up message during the transfer undoes what was written: configure again.
+        """
         node = self.network[status.node_id]
-        for attempt in range(2):
+        for attempt in range(3):
+            with self._lock:
+                boots = status.boots
             try:
-                configure(node)
-                status.configured = True
-                status.config_error = ''
-                return
+                self._configurers[status.node_id](node)
             except (canopen.SdoCommunicationError, canopen.SdoAbortedError,
                     can.CanError) as error:
-                status.config_error = f'SDO configuration failed: {error}'
+                with self._lock:
+                    status.config_error = f'SDO configuration failed: {error}'
+                continue
+            with self._lock:
+                if status.boots == boots:
+                    status.configured = True
+                    status.config_error = ''
+                    return True
         self.log.error('%s (node %d): %s', status.name, status.node_id, status.config_error)
+        return False
+
+    def _reconfigure_booted(self):
+        """Thread: configure again and start every node whose boot-up undid its configuration."""
+        while not self._stop.is_set():
+            self._reconfigure.wait()
+            self._reconfigure.clear()
+            if self._stop.is_set():
+                return
+            with self._lock:
+                booted = [s for s in self.drives + self.encoders
+                          if not s.configured and s.boots]
+            for status in booted:
+                if self._configure(status):
+                    self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START, status.node_id]))
+                    self.log.warning('%s (node %d) booted after it was configured (power cycle '
+                                     'or reset): configured again and started', status.name,
+                                     status.node_id)
 
     def _write_pdo(self, node, communication, mapping, cob_id, transmission_type, entries):
         sdo = node.sdo
@@ -463,12 +512,20 @@ class DriveMaster:
         if not data:
             return
         now = self._frame_time(timestamp)
+        state = data[0] & 0x7F
         with self._lock:
             if status.heartbeat_time is not None and status.nmt_state is not None:
                 self.largest_frame_gap = max(self.largest_frame_gap,
                                              now - status.heartbeat_time)
             status.heartbeat_time = now
-            status.nmt_state = data[0] & 0x7F
+            status.nmt_state = state
+            if state == ol.NMT_STATE_BOOTUP:
+                # Its object dictionary is back at the EDS defaults: no heartbeat, no PDOs.
+                status.boots += 1
+                if status.configured:
+                    status.configured = False
+                    status.config_error = 'booted (power cycle or reset): configuring again'
+                    self._reconfigure.set()
 
     def _on_emcy(self, status, data, timestamp=None):
         if len(data) < 3:

@@ -126,6 +126,10 @@ class MockRobot:
         """Put a drive into FAULT with an EMCY (default 0x2310: continuous over-current)."""
         self._device(self.drives, node_id, 'drive').fault(code)
 
+    def reboot(self, node_id):
+        """Power-cycle one device: EDS defaults (no heartbeat, no PDOs), boot-up message."""
+        self._device(self._devices(), node_id, 'node').boot()
+
     def restore(self, node_id=None):
         """End heartbeat and encoder silence (for one node or all)."""
         with self._lock:

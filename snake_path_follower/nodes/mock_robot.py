@@ -41,7 +41,7 @@ def parse_injection(text, node_ids):
     """
     words = text.split()
     commands = {'stop_heartbeat': (1, 1), 'silence_encoder': (1, 1), 'inject_fault': (1, 2),
-                'restore': (0, 1)}
+                'reboot': (1, 1), 'restore': (0, 1)}
     if not words or words[0] not in commands:
         raise ValueError(f'unknown command {text!r}; expected one of: '
                          + ', '.join(commands))
@@ -102,7 +102,7 @@ class MockRobotNode(Node):
                     self._faults.pop(arguments[0], None)
                 else:
                     self._faults.clear()
-            else:
+            elif method != 'reboot':  # a reboot is over once the device has booted
                 self._faults[arguments[0]] = msg.data.strip()
         self.get_logger().warning(f'injected: {msg.data.strip()}')
         self._publish_diagnostics()

@@ -3,7 +3,7 @@ The one `main` every node of this package shares: create, spin, shut down (the J
 
 A node whose start-up fails on bad configuration (an invalid parameter, a CAN bus that cannot
 be opened, a path file that cannot be read) logs why and the process exits 1; Ctrl-C and an
-external shutdown end it cleanly with 0.
+external shutdown end it cleanly with 0, also while the node is still starting.
 """
 
 import gc
@@ -46,6 +46,7 @@ def run_node(make_node, name, args=None, *, start_errors=None):
     start_errors = dict(start_errors or {})
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = make_node()
         # What start-up allocated (modules, message types, configuration) lives as long as
@@ -59,11 +60,18 @@ def run_node(make_node, name, args=None, *, start_errors=None):
     except tuple(t for types in start_errors for t in types) as error:
         what = next(text for types, text in start_errors.items() if isinstance(error, types))
         rclpy.logging.get_logger(name).fatal(f'{what}: {error}')
-        return 1
+        code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: B902 - re-raised unless it is the shutdown's own doing
+        # Ctrl-C during start-up shuts the context down under the node being built: what
+        # then fails (a publisher on a shut-down context) is the shutdown, not an error.
+        if rclpy.ok():
+            raise
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        try:
+            if node is not None:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+    return code
