@@ -13,6 +13,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
 from ros_support import SimulatedRobot, wait_for
 from sensor_msgs.msg import JointState
+from snake_path_follower.nodes.mock_robot import parse_injection
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
@@ -149,3 +150,19 @@ def test_absurd_command_velocities_move_nothing_past_the_command(ros, robot_and_
     wait_for(lambda: (lambda s: s is not None and int(
         _values(s)['clamped_command_velocity']) >= 2)(_latest(diagnostics, BRIDGE)),
         3.0, what='both clamps reported')
+
+
+@pytest.mark.parametrize('text, reason', [
+    ('inject_fault 33', 'no drive 33'),          # an encoder module: no CiA 402 fault
+    ('silence_encoder 7', 'no encoder 7'),       # a drive has no encoder TPDO
+    ('stop_heartbeat 99', 'no node 99'),
+    ('reboot', 'takes 1 to 1'),
+    ('inject_fault 5 0x10000', 'EMCY code'),
+    ('explode 5', 'unknown command'),
+])
+def test_fault_commands_that_cannot_apply_are_refused_with_the_reason(text, reason):
+    ids = {'drive': {1, 5, 7, 19}, 'encoder': {33, 34}}
+    with pytest.raises(ValueError, match=reason):
+        parse_injection(text, ids)
+    assert parse_injection('inject_fault 5 0x2310', ids) == ('inject_fault', [5, 0x2310])
+    assert parse_injection('reboot 33', ids) == ('reboot', [33])

@@ -327,7 +327,10 @@ def test_installed_executables_bridge_and_simulated_robot_in_two_processes(ros):
             status(diagnostics, 'hardware_bridge: drive cable_3_0')), 10.0,
             what='the drive back after restore')
         inject.publish(String(data='inject_fault 99'))  # no such node: refused, logged
-        wait_for(lambda: 'no node 99' in robot.output(), 10.0, what='the refusal logged')
+        wait_for(lambda: 'no drive 99' in robot.output(), 10.0, what='the refusal logged')
+        # an encoder module has no CiA 402 fault: refused (it used to raise in the robot)
+        inject.publish(String(data='inject_fault 33'))
+        wait_for(lambda: 'no drive 33' in robot.output(), 10.0, what='the refusal logged')
         assert process.alive() and robot.alive()
     assert process.process.returncode == 0, process.output()
     assert robot.process.returncode == 0, robot.output()

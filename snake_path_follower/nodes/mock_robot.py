@@ -33,27 +33,33 @@ NODE_NAME = 'mock_robot'
 DIAGNOSTICS_PERIOD = 2.0
 
 
+# command -> (fewest, most arguments, the kind of device its node id must name)
+INJECTIONS = {'stop_heartbeat': (1, 1, 'node'), 'silence_encoder': (1, 1, 'encoder'),
+              'inject_fault': (1, 2, 'drive'), 'reboot': (1, 1, 'node'),
+              'restore': (0, 1, 'node')}
+
+
 def parse_injection(text, node_ids):
     """
     Parse one fault command; return (method name, arguments) or raise ValueError with why.
 
-    node_ids: the node ids the robot has (a command for another id is refused).
+    node_ids: {'drive': ids, 'encoder': ids} of the robot (a command for an id it lacks, or
+    for a device of the wrong kind, is refused).
     """
     words = text.split()
-    commands = {'stop_heartbeat': (1, 1), 'silence_encoder': (1, 1), 'inject_fault': (1, 2),
-                'reboot': (1, 1), 'restore': (0, 1)}
-    if not words or words[0] not in commands:
-        raise ValueError(f'unknown command {text!r}; expected one of: '
-                         + ', '.join(commands))
-    low, high = commands[words[0]]
+    if not words or words[0] not in INJECTIONS:
+        raise ValueError(f'unknown command {text!r}; expected one of: ' + ', '.join(INJECTIONS))
+    low, high, kind = INJECTIONS[words[0]]
     if not low <= len(words) - 1 <= high:
         raise ValueError(f'{words[0]} takes {low} to {high} argument(s), got {len(words) - 1}')
     try:
         arguments = [int(word, 0) for word in words[1:]]
     except ValueError:
         raise ValueError(f'arguments must be integers (node id, EMCY code): {text!r}') from None
-    if arguments and arguments[0] not in node_ids:
-        raise ValueError(f'no node {arguments[0]} on this robot (ids: {sorted(node_ids)})')
+    allowed = set().union(*node_ids.values()) if kind == 'node' else set(node_ids[kind])
+    if arguments and arguments[0] not in allowed:
+        raise ValueError(f'no {"node" if kind == "node" else kind} {arguments[0]} on this '
+                         f'robot ({kind} ids: {sorted(allowed)})')
     if len(arguments) == 2 and not 0 < arguments[1] <= 0xFFFF:
         raise ValueError(f'EMCY code must be 0x0001..0xFFFF, got {words[2]}')
     return words[0], arguments
@@ -66,7 +72,8 @@ class MockRobotNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.config = declare_bus_config(self, simulated=True)
         c = self.config
-        self._node_ids = set(c.cable_node_ids) | {c.feed_node_id} | set(c.encoder_node_ids)
+        self._node_ids = {'drive': set(c.cable_node_ids) | {c.feed_node_id},
+                          'encoder': set(c.encoder_node_ids)}
         self._lock = threading.Lock()
         self._faults = {}  # node id -> what was injected
         self._last_rejection = ''
@@ -89,13 +96,13 @@ class MockRobotNode(Node):
     def _on_inject(self, msg):
         try:
             method, arguments = parse_injection(msg.data, self._node_ids)
-        except ValueError as error:
+            getattr(self.robot, method)(*arguments)
+        except (KeyError, ValueError) as error:
             with self._lock:
                 self._last_rejection = str(error)
             self.get_logger().error(f'fault injection refused, nothing changed: {error}')
             self._publish_diagnostics()
             return
-        getattr(self.robot, method)(*arguments)
         with self._lock:
             if method == 'restore':
                 if arguments:
