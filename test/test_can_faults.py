@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from ros_support import wait_for
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.drive_master import SETTLE_TIMEOUT
 
 DETECTION = 0.1  # s: two 50 ms heartbeat / encoder periods
 
@@ -176,6 +177,51 @@ def test_an_encoder_emcy_blocks_motion_until_the_encoder_clears_it_and_enable_sa
         _emcy(rig, 33, 0)
         rig.sync_until(rig.enabled, 10, 'motion after the encoder cleared its EMCY')
         assert rig.master.motion_blockers() == ''
+    finally:
+        rig.close()
+
+
+def test_a_drive_that_never_reaches_its_held_target_is_a_fault_after_the_settle_timeout(
+        caplog):
+    rig = SteppedRig()
+    caplog.set_level(logging.INFO, logger='snake_path_follower.hardware.drive_master')
+    try:
+        def command(k):  # joint 1 bends in pitch and yaw: every one of its cables moves
+            q = np.zeros(12)
+            q[0] = q[1] = 0.2 * math.sin(0.05 * k)
+            rig.generator.command_joints(q, np.zeros(12), now=rig.sim())
+
+        rig.sync(20)
+        rig.enable()
+        for k in range(20):
+            command(k)
+            rig.sync()
+        rig.mock.jam(1)  # joint 1's first cable stops; its target runs on
+        for k in range(20, 40):
+            command(k)
+            rig.sync()
+        # A hold (another node lost and back): the motion restarts only once every drive
+        # is at the target it holds, which the jammed one never reaches.
+        rig.mock.stop_heartbeat(7)
+        rig.sync_until(lambda: not rig.enabled(), 20, 'the hold')
+        rig.mock.restore(7)
+        rig.sync_until(lambda: 'settling' in rig.master.snapshot().hold_reason, 50,
+                       'settling after the hold')
+        started = rig.sim()
+        rig.sync_until(lambda: rig.master.snapshot().settle_fault, 300, 'the settle fault')
+        waited = rig.sim() - started
+        assert SETTLE_TIMEOUT < waited <= SETTLE_TIMEOUT + 3 * rig.period + 1e-9
+        snapshot = rig.master.snapshot()
+        assert 'cable_1_0' in snapshot.settle_fault and not snapshot.motion_allowed
+        assert 'did not reach' in rig.master.motion_blockers()
+        rig.sync(10)
+        errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR
+                  and 'did not reach' in r.getMessage()]
+        assert len(errors) == 1, errors  # logged once
+        rig.mock.restore(1)
+        rig.sync_until(rig.enabled, 200, 'motion once the drive reaches its target')
+        assert rig.master.snapshot().settle_fault == ''
+        assert any('fault over' in r.getMessage() for r in caplog.records)
     finally:
         rig.close()
 

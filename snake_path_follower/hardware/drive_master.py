@@ -70,6 +70,9 @@ BUS_SILENCE = 0.5  # s without any frame at all (by the master's clock): every n
 RECEIVE_BUFFER = 4 << 20  # bytes of socket receive buffer: a second of frames at 1 Mbit/s
 REPEAT_LOG = 10.0  # s between log lines of a fault that lasts
 FAILING_CYCLES = 2  # control periods of failing SYNC/RPDO sends that make a bus fault
+# s a motion start may wait for the drives to reach the targets they hold; longer is a fault
+# (a jammed drive, or one whose position loop does not follow without faulting itself)
+SETTLE_TIMEOUT = 2.0
 
 
 class _QuietCyclicSendErrors(logging.Filter):
@@ -141,6 +144,7 @@ class Snapshot:
     rpdo_errors: int = 0
     largest_receive_delay: float = 0.0  # s, frame receive time to its processing
     largest_frame_gap: float = 0.0  # s, between a node's consecutive heartbeats (bus time)
+    settle_fault: str = ''  # drives that did not reach their held targets in SETTLE_TIMEOUT
 
 
 class DriveMaster:
@@ -215,6 +219,8 @@ class DriveMaster:
         self.late_cycles = 0
         self._sample_time = None
         self._last_cycle = None
+        self._settling_since = None
+        self._settle_fault = ''
         # A node that boots after it was configured (powered up late, power cycled, reset)
         # is configured again by a thread of its own: SDO transfers block for round trips.
         self._configurers = {}  # node id -> configure(node)
@@ -642,6 +648,7 @@ class DriveMaster:
             settling = self._unsettled(positions)
             if settling:
                 motion = False
+        settling = self._judge_settling(now, settling)
         if motion and not self._motion_was_allowed:
             with self._lock:
                 reset, self._reset_correction = self._reset_correction, False
@@ -723,6 +730,24 @@ class DriveMaster:
         else:
             self.log.info('%s', reason if reason.startswith('holding') else
                           f'holding: {reason}')
+
+    def _judge_settling(self, now, settling):
+        """Turn settling that lasts beyond SETTLE_TIMEOUT into a fault; return the hold reason."""
+        if not settling:
+            if self._settle_fault:
+                self._end_event('settle', 'drives settled on their targets: fault over')
+            self._settling_since, self._settle_fault = None, ''
+            return settling
+        if self._settling_since is None:
+            self._settling_since = now
+        if now - self._settling_since <= SETTLE_TIMEOUT:
+            return settling
+        self._settle_fault = settling.replace(
+            'holding: drives settling on their targets',
+            f'drives did not reach their held targets in {SETTLE_TIMEOUT:g} s')
+        self._log_event('settle', logging.ERROR, '%s: holding every drive (jammed, or a '
+                        'position loop that does not follow)', self._settle_fault)
+        return 'holding: ' + self._settle_fault
 
     def _unsettled(self, positions):
         """Say which drives are still far from the target they hold ('' when none)."""
@@ -989,7 +1014,8 @@ class DriveMaster:
             late_cycles=self.late_cycles,
             setpoints=self.generator.status(now), bus_faults=bus_faults,
             sync_errors=sync_errors, rpdo_errors=rpdo_errors,
-            largest_receive_delay=receive_delay, largest_frame_gap=frame_gap)
+            largest_receive_delay=receive_delay, largest_frame_gap=frame_gap,
+            settle_fault=self._settle_fault)
 
 
 def _enlarge_receive_buffer(bus):

@@ -61,6 +61,7 @@ class MockRobot:
         self._max_step = np.abs(self._sign_cpm) * np.asarray(speed) * config.mock_speed_factor \
             * self.dt
         self._alpha = 1.0 - math.exp(-self.dt / config.mock_lag)
+        self._jammed = np.zeros(len(config.drives), dtype=bool)  # fault injection
         drive_eds, encoder_eds = eds_paths(config)
         self.drives = [Cia402Drive(d.node_id, canopen.import_od(drive_eds, d.node_id),
                                    self._lock) for d in config.drives]
@@ -126,12 +127,18 @@ class MockRobot:
         """Put a drive into FAULT with an EMCY (default 0x2310: continuous over-current)."""
         self._device(self.drives, node_id, 'drive').fault(code)
 
+    def jam(self, node_id):
+        """Make a drive stop moving without a fault of its own (a jammed cable)."""
+        drive = self._device(self.drives, node_id, 'drive')
+        with self._lock:
+            self._jammed[self.drives.index(drive)] = True
+
     def reboot(self, node_id):
         """Power-cycle one device: EDS defaults (no heartbeat, no PDOs), boot-up message."""
         self._device(self._devices(), node_id, 'node').boot()
 
     def restore(self, node_id=None):
-        """End heartbeat and encoder silence (for one node or all)."""
+        """End heartbeat and encoder silence and jams (for one node or all)."""
         with self._lock:
             for device in self._devices():
                 if node_id is None or device.id == node_id:
@@ -139,6 +146,9 @@ class MockRobot:
             for encoder in self.encoders:
                 if node_id is None or encoder.id == node_id:
                     encoder.silent = False
+            for i, drive in enumerate(self.drives):
+                if node_id is None or drive.id == node_id:
+                    self._jammed[i] = False
 
     def drive_state(self, node_id):
         """Return the CiA 402 state of a simulated drive."""
@@ -161,7 +171,8 @@ class MockRobot:
                     targets[i] = target
             step = np.clip((targets - self.positions) * self._alpha, -self._max_step,
                            self._max_step)
-            self.positions = np.where(active, self.positions + step, self.positions)
+            self.positions = np.where(active & ~self._jammed, self.positions + step,
+                                      self.positions)
             for i, drive in enumerate(self.drives):
                 drive.set_position(self.positions[i])
             frames = []

@@ -288,7 +288,7 @@ class HardwareBridge(Node):
         unhealthy = [n for n in snapshot.nodes if n.health != 'ok']
         with self._lock:
             rejected, last_rejection = self._rejected, self._last_rejection
-        if unhealthy or snapshot.bus_faults:
+        if unhealthy or snapshot.bus_faults or snapshot.settle_fault:
             level = DiagnosticStatus.ERROR
         elif not snapshot.motion_allowed or snapshot.hold_reason not in ('', IDLE) or \
                 setpoints['clamped_recently']:

@@ -35,7 +35,7 @@ DIAGNOSTICS_PERIOD = 2.0
 
 # command -> (fewest, most arguments, the kind of device its node id must name)
 INJECTIONS = {'stop_heartbeat': (1, 1, 'node'), 'silence_encoder': (1, 1, 'encoder'),
-              'inject_fault': (1, 2, 'drive'), 'reboot': (1, 1, 'node'),
+              'inject_fault': (1, 2, 'drive'), 'jam': (1, 1, 'drive'), 'reboot': (1, 1, 'node'),
               'restore': (0, 1, 'node')}
 
 
