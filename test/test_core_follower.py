@@ -3,6 +3,8 @@
 import copy
 import math
 import pickle
+import sys
+import threading
 
 from hypothesis import given, settings, strategies as st
 import numpy as np
@@ -410,3 +412,35 @@ def test_stepped_evaluates_a_step_without_moving(s_bend):
     tip, body = follower.deviation(trial.points)
     assert tip == pytest.approx(trial.tip_deviation, abs=1e-9)
     assert body == pytest.approx(trial.body_deviation, abs=1e-9)
+
+
+def test_copies_step_in_different_threads_as_they_would_one_after_the_other():
+    # The planner steps its follower while its path thread previews a copy. A search state
+    # shared by the copies made them corrupt each other's joint points (seen as a false
+    # 'blocked' on the S-bend under load); switching threads every microsecond makes that
+    # interleaving all but certain.
+    model = SnakeModel(np.array([0.185] * 6), math.radians(30.0))
+    path = scenarios.s_bend().resample(0.005)
+
+    def run(follower, out):
+        while not follower.done:
+            out.append(np.array(follower.step(0.005).points))
+
+    alone = []
+    run(PathFollower(model, path), alone)
+    follower = PathFollower(model, path)
+    runs = [[], [], []]
+    threads = [threading.Thread(target=run, args=(follower.copy() if i else follower, out))
+               for i, out in enumerate(runs)]
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(60.0)
+    finally:
+        sys.setswitchinterval(interval)
+    for out in runs:
+        assert len(out) == len(alone)
+        np.testing.assert_allclose(np.array(out), np.array(alone), atol=1e-12)

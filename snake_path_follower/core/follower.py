@@ -334,9 +334,13 @@ class PathFollower:
 
         Cheap because a step replaces the follower's state objects (the solution, the
         arrangement, the working path) instead of changing them in place: keep it so. The
-        planner prepares a new path on a copy while the original goes on stepping.
+        one object a step changes in place is the joint search (the view of the path it is
+        set to), so each copy gets its own: copies may step in different threads (the
+        planner steps one while its path thread previews another).
         """
-        return copy.copy(self)
+        twin = copy.copy(self)
+        twin._walker = self._walker.copy()
+        return twin
 
     def reset(self):
         """Put the straight body back at the start (base displacement 0)."""

@@ -16,6 +16,7 @@ checks that on random paths with random hints).
 """
 
 from bisect import bisect_right
+import copy
 import math
 
 # Most path arc length one link may span, in link lengths: a chord subtending 180 deg of a
@@ -68,6 +69,10 @@ class JointSearch:
         self.proportional = proportional
         self.visits = 0
         self.use_base()
+
+    def copy(self):
+        """Return a search of the same path with a state of its own (the path is shared)."""
+        return copy.copy(self)  # its attributes are replaced, never changed in place
 
     def use_base(self):
         """Search the base working path."""
