@@ -211,7 +211,6 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         wait_for(lambda: state(rig.diagnostics) == 'paused', DEADLINE, what='paused')
         level, values = planner_status(rig.diagnostics)
         assert level == DiagnosticStatus.ERROR and 'robot not responding' in values['robot']
-        stood = rig.measured_feed()  # the robot's last report: where its drives stopped
         last_command = float(values['feed_m'])
         count = len(rig.feed)
         # Paused and silent: a second without a bridge, nothing commanded but the step that
@@ -222,7 +221,12 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         # The simulated robot (its own process) holds where it was, as real drives do. The
         # planner commanded on until it noticed (joint_states_timeout): it goes on from the
         # robot's pose, a few steps back along the motion, not from its last command.
+        rig.states.clear()
         with rig.bridge() as again:
+            # Where the drives stood, as the new bridge reads them (the simulated robot held
+            # them; the old bridge's last report may have reached this busy test late).
+            wait_for(lambda: len(rig.states), DEADLINE, what='joint_states of the new bridge')
+            stood = rig.measured_feed()
             try:
                 wait_for(lambda: state(rig.diagnostics) == 'following', DEADLINE)
             except AssertionError:
