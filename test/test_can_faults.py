@@ -226,8 +226,9 @@ def test_a_drive_that_never_reaches_its_held_target_is_a_fault_after_the_settle_
         rig.close()
 
 
-@pytest.mark.parametrize('node_id', [1, 33])  # the first drive, an encoder module
-def test_a_node_that_boots_after_its_configuration_is_configured_again(node_id, caplog):
+@pytest.mark.parametrize('node_id, answered_at_start', [(1, True), (33, True), (7, False)])
+def test_a_node_that_boots_after_its_configuration_is_configured_again(
+        node_id, answered_at_start, caplog):
     # A device powered up late or power-cycled is back at its EDS defaults: no heartbeat,
     # no PDOs. Before, the master kept 'stale: heartbeat lost' for ever (seen at start-up
     # of the simulated robot in its own process, about 1 in 4 on a loaded machine).
@@ -236,13 +237,18 @@ def test_a_node_that_boots_after_its_configuration_is_configured_again(node_id, 
     try:
         rig.sync(20)
         rig.enable()
+        if not answered_at_start:  # as if its SDO configuration had failed at start
+            status = next(n for n in rig.master.drives if n.node_id == node_id)
+            status.configured, status.config_error = False, 'SDO configuration failed'
+            rig.sync_until(lambda: not rig.enabled(), 5, 'held for the unconfigured node')
         caplog.clear()
         rig.mock.reboot(node_id)
-        rig.sync_until(lambda: _fault_message(rig, node_id), 5, 'the boot-up reported')
-        # Still configuring, or configured and not yet heard operational: either way held.
-        message = _fault_message(rig, node_id)
-        assert 'booted' in message or 'not operational' in message, message
-        assert not rig.master.snapshot().motion_allowed
+        if answered_at_start:
+            rig.sync_until(lambda: _fault_message(rig, node_id), 5, 'the boot-up reported')
+            # Still configuring, or configured and not yet heard operational: held.
+            message = _fault_message(rig, node_id)
+            assert 'booted' in message or 'not operational' in message, message
+            assert not rig.master.snapshot().motion_allowed
         rig.sync_until(rig.enabled, 100, 'motion possible again once it is configured')
         assert not _fault_message(rig, node_id)
         node = next(n for n in rig.master.snapshot().nodes if n.node_id == node_id)

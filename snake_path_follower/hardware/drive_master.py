@@ -527,11 +527,12 @@ class DriveMaster:
             status.nmt_state = state
             if state == ol.NMT_STATE_BOOTUP:
                 # Its object dictionary is back at the EDS defaults: no heartbeat, no PDOs.
+                # (Also a node that did not answer at start and has just powered up.)
                 status.boots += 1
                 if status.configured:
                     status.configured = False
                     status.config_error = 'booted (power cycle or reset): configuring again'
-                    self._reconfigure.set()
+                self._reconfigure.set()
 
     def _on_emcy(self, status, data, timestamp=None):
         if len(data) < 3:
