@@ -16,10 +16,12 @@ Judged on sequences of messages (no timing assertions): the deadlines are genero
 """
 
 import json
+import math
 import os
 import random
 import signal
 import threading
+import time
 import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -109,6 +111,16 @@ class Rig:
 
     def call(self, name):
         return self.ros.call(Trigger, f'{self.ns}/planner/{name}', timeout=10.0)
+
+
+def stamp(msg):
+    """Return a message's header stamp (s, the system clock the nodes stamp with)."""
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def stamped_after(recording, when):
+    """Return the recorded messages stamped after `when` (time.time() seconds)."""
+    return [m for m in recording.messages if stamp(m) > when]
 
 
 def silence(rig):
@@ -212,30 +224,35 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         level, values = planner_status(rig.diagnostics)
         assert level == DiagnosticStatus.ERROR and 'robot not responding' in values['robot']
         last_command = float(values['feed_m'])
-        count = len(rig.feed)
+        # Judged by the messages' stamps, not by when this test got them: on a busy machine
+        # its recordings run a second or more behind the nodes.
+        paused = time.time()
         # Paused and silent: a second without a bridge, nothing commanded but the step that
         # was under way when the planner noticed.
         wait_for(lambda: silence(rig) >= 1.5, DEADLINE, what='1.5 s without a bridge')
-        assert len(rig.feed) <= count + 1
-        count = len(rig.feed)
+        restarted = time.time()
         # The simulated robot (its own process) holds where it was, as real drives do. The
         # planner commanded on until it noticed (joint_states_timeout): it goes on from the
         # robot's pose, a few steps back along the motion, not from its last command.
-        rig.states.clear()
         with rig.bridge() as again:
-            # Where the drives stood, as the new bridge reads them (the simulated robot held
-            # them; the old bridge's last report may have reached this busy test late).
-            wait_for(lambda: len(rig.states), DEADLINE, what='joint_states of the new bridge')
-            stood = rig.measured_feed()
+            # Where the drives stood, as the new bridge reads them (once it has the feed).
+            def measured():
+                return [m.position[-1] for m in stamped_after(rig.states, restarted)
+                        if math.isfinite(m.position[-1])]
+
+            wait_for(measured, DEADLINE, what='joint_states of the new bridge')
+            stood = measured()[0]
             try:
                 wait_for(lambda: state(rig.diagnostics) == 'following', DEADLINE)
             except AssertionError:
                 raise AssertionError(f'not following again: {planner_status(rig.diagnostics)}'
                                      f'\n{again.output()[-3000:]}\n{robot.output()[-2000:]}')
-            wait_for(lambda: len(rig.feed) >= count + 10, DEADLINE, what='10 more steps')
-            feed = [m.position[0] for m in rig.feed.messages[count:]]
-            # On from the robot's pose, behind the last command (this test's last
-            # joint_states may be a little older than the robot's stop).
+            wait_for(lambda: len(stamped_after(rig.feed, restarted)) >= 10, DEADLINE,
+                     what='10 more steps')
+            assert len([m for m in stamped_after(rig.feed, paused)
+                        if stamp(m) < restarted]) <= 1
+            feed = [m.position[0] for m in stamped_after(rig.feed, restarted)]
+            # On from the robot's pose, behind the last command.
             assert last_command - feed[0] > 0.005, (feed[:3], last_command)
             assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
             assert np.all(np.diff(feed) > 0) and np.max(np.diff(feed)) <= 0.005 + 1e-9
