@@ -114,7 +114,7 @@ class Rig:
 
 
 def stamp(msg):
-    """Return a message's header stamp (s, the system clock the nodes stamp with)."""
+    """Return the seconds a message is stamped with (the system clock, as the nodes use)."""
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
