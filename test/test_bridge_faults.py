@@ -134,19 +134,30 @@ def test_absurd_command_velocities_move_nothing_past_the_command(ros, robot_and_
     feed = ros.publisher(JointState, 'feed_command')
     ros.wait_for_subscribers(feed)
 
-    def command(position, velocity):
-        msg = JointState(name=['feed'], position=[position], velocity=[velocity])
-        msg.header.stamp = ros.node.get_clock().now().to_msg()
-        feed.publish(msg)
+    wanted = {}
 
-    command(0.05, 1000.0)
-    wait_for(lambda: len(states) and abs(states.last().position[-1] - 0.05) < 1e-4, 5.0,
-             what='feed at 0.05 m')
-    time.sleep(1.0)
-    assert max(m.position[-1] for m in states.messages) <= 0.05 + 1e-4
-    command(0.0, -100.0)
-    wait_for(lambda: abs(states.last().position[-1]) < 1e-4, 3.0, what='feed back at 0')
-    assert min(m.position[-1] for m in states.messages) >= -1e-4
+    def command():
+        # Sent again every 0.1 s, as a planner's stream is: a single command would time out
+        # (command_timeout 0.5 s) before a busy machine has moved the feed all the way.
+        if wanted:
+            msg = JointState(name=['feed'], position=[wanted['position']],
+                             velocity=[wanted['velocity']])
+            msg.header.stamp = ros.node.get_clock().now().to_msg()
+            feed.publish(msg)
+
+    timer = ros.node.create_timer(0.1, command)
+    try:
+        wanted.update(position=0.05, velocity=1000.0)
+        wait_for(lambda: len(states) and abs(states.last().position[-1] - 0.05) < 1e-4, 20.0,
+                 what='feed at 0.05 m')
+        settled = len(states)
+        wait_for(lambda: len(states) >= settled + 20, 20.0, what='1 s of joint_states more')
+        assert max(m.position[-1] for m in states.messages) <= 0.05 + 1e-4
+        wanted.update(position=0.0, velocity=-100.0)
+        wait_for(lambda: abs(states.last().position[-1]) < 1e-4, 20.0, what='feed back at 0')
+        assert min(m.position[-1] for m in states.messages) >= -1e-4
+    finally:
+        ros.node.destroy_timer(timer)
     wait_for(lambda: (lambda s: s is not None and int(
         _values(s)['clamped_command_velocity']) >= 2)(_latest(diagnostics, BRIDGE)),
         3.0, what='both clamps reported')

@@ -363,29 +363,31 @@ def test_zero_at_a_bend_is_refused_with_the_measured_angles(ros, bridges):
     # Tried as a new user would: zero at a 0.3 rad bend, then command 0.5 rad. Zeroing there
     # would take the bend as straight and drive the joint 0.3 rad past its limit.
     bridge, _ = bridges()
-    publisher = ros.publisher(JointState, 'joint_commands')
-    ros.wait_for_subscribers(publisher)
+    # A held command, sent again every 50 ms as a planner's stream is (a single command
+    # would time out before a busy machine has moved the joint all the way).
     q = np.zeros(12)
-    q[1] = 0.3  # joint 1 yaw
-    publisher.publish(joint_command(ros, q, np.zeros(12)))
-    wait_for(lambda: abs(bridge.master.snapshot().joint_positions[1] - 0.3) < 2e-3, 3.0,
-             what='joint 1 at 0.3 rad')
-    response = ros.call(Trigger, '/hardware_bridge/zero')
-    assert not response.success
-    assert re.search(r'joint 1: pitch 0\.0000, yaw 0\.(29|30)\d\d \(bending', response.message), \
-        response.message
-    assert 'straighten the snake first' in response.message
-    # The zero was kept: 0.5 rad commanded is 0.5 rad measured, within the 0.524 rad limit
-    # (a zero taken at the bend would have put the joint at 0.8 rad).
-    q[1] = 0.5
-    publisher.publish(joint_command(ros, q, np.zeros(12)))
-    wait_for(lambda: abs(bridge.master.snapshot().joint_positions[1] - 0.5) < 2e-3, 3.0,
-             what='joint 1 at 0.5 rad')
-    assert bridge.master.snapshot().joint_positions[1] <= bridge.config.joint_limits[0]
-    # Straight again (within zero_tolerance): zeroing is allowed.
-    publisher.publish(joint_command(ros, np.zeros(12), np.zeros(12)))
-    wait_for(lambda: np.max(np.abs(bridge.master.snapshot().joint_positions)) < 2e-3, 3.0,
-             what='straight')
+    stream = CommandStream(ros, lambda t: q.copy())
+    try:
+        q[1] = 0.3  # joint 1 yaw
+        wait_for(lambda: abs(bridge.master.snapshot().joint_positions[1] - 0.3) < 2e-3, 20.0,
+                 what='joint 1 at 0.3 rad')
+        response = ros.call(Trigger, '/hardware_bridge/zero')
+        assert not response.success
+        assert re.search(r'joint 1: pitch 0\.0000, yaw 0\.(29|30)\d\d \(bending',
+                         response.message), response.message
+        assert 'straighten the snake first' in response.message
+        # The zero was kept: 0.5 rad commanded is 0.5 rad measured, within the 0.524 rad
+        # limit (a zero taken at the bend would have put the joint at 0.8 rad).
+        q[1] = 0.5
+        wait_for(lambda: abs(bridge.master.snapshot().joint_positions[1] - 0.5) < 2e-3, 20.0,
+                 what='joint 1 at 0.5 rad')
+        assert bridge.master.snapshot().joint_positions[1] <= bridge.config.joint_limits[0]
+        # Straight again (within zero_tolerance): zeroing is allowed.
+        q[:] = 0.0
+        wait_for(lambda: np.max(np.abs(bridge.master.snapshot().joint_positions)) < 2e-3,
+                 20.0, what='straight')
+    finally:
+        stream.stop()
     assert ros.call(Trigger, '/hardware_bridge/zero').success
 
 

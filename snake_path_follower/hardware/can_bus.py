@@ -12,6 +12,8 @@ The master and the simulated robot open their bus here, so the code that runs on
 - `virtual`: python-can's in-process bus (unit tests of the protocol).
 """
 
+import socket
+
 import can
 
 from snake_path_follower.hardware import object_layout as ol
@@ -49,8 +51,31 @@ def device_filters(config) -> list:
         _range(base) for base in sorted(rpdo | {ol.SDO_RX_BASE})]
 
 
+RECEIVE_BUFFER = 4 << 20  # bytes of socket receive buffer: a second of frames at 1 Mbit/s
+
+
+def enlarge_receive_buffer(bus: can.BusABC) -> None:
+    """
+    Give the bus socket room for the frames of a receive thread that falls behind.
+
+    A default socket buffer (about 200 kB) holds some 0.1 s of this bus's frames; when the
+    receive thread of a loaded machine is late by more, the kernel drops frames: a dropped
+    heartbeat is a stale node that was not, a dropped SYNC a simulated drive that does not
+    answer. The kernel caps the size at net.core.rmem_max. A bus without a socket (virtual)
+    is left as it is.
+    """
+    sockets = [getattr(bus, 'socket', None),  # socketcan
+               getattr(getattr(bus, '_multicast', None), '_socket', None)]  # udp_multicast
+    for sock in sockets:
+        if sock is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+            except (OSError, AttributeError):
+                pass
+
+
 def open_bus(interface: str, channel: str, bitrate: int, udp_port: int) -> can.BusABC:
-    """Return a python-can Bus; raise can.CanInitializationError naming what failed."""
+    """Return a python-can Bus (receive buffer enlarged); raise CanInitializationError why."""
     options = {}
     if interface == 'udp_multicast':
         options['port'] = int(udp_port)
@@ -58,7 +83,9 @@ def open_bus(interface: str, channel: str, bitrate: int, udp_port: int) -> can.B
     elif interface != 'virtual':
         options['bitrate'] = int(bitrate)
     try:
-        return can.Bus(interface=interface, channel=channel, **options)
+        bus = can.Bus(interface=interface, channel=channel, **options)
     except (OSError, ImportError, RuntimeError, can.CanError) as error:
         raise can.CanInitializationError(
             f'cannot open {interface} channel {channel!r}: {error}') from error
+    enlarge_receive_buffer(bus)
+    return bus

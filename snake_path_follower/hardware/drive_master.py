@@ -38,7 +38,7 @@ alike and trips nothing). A receive thread that a loaded machine
 holds back delays every frame alike and trips nothing; a real silence of one node among the
 others shows at the timeout. Silence of the whole bus shows once the master's clock is
 `BUS_SILENCE` past the newest frame. The socket gets a receive buffer for a second of frames
-(`RECEIVE_BUFFER`), so frames wait for a late receive thread instead of being dropped.
+(`can_bus.RECEIVE_BUFFER`), so frames wait for a late receive thread instead of being dropped.
 
 Events (enable, disable, quick stop, drives enabled, hold begins and ends and why, node lost and
 back, fault and clear, bus faults, shutdown) are logged once each, at INFO for operation and
@@ -47,7 +47,6 @@ WARNING/ERROR for faults; a fault that lasts is repeated at most every `REPEAT_L
 
 from dataclasses import dataclass, field
 import logging
-import socket
 import struct
 import sys
 import threading
@@ -60,14 +59,14 @@ import numpy as np
 
 from snake_path_follower.core.kinematics import bending_of
 from snake_path_follower.hardware import object_layout as ol
-from snake_path_follower.hardware.can_bus import master_filters, open_bus
+from snake_path_follower.hardware.can_bus import (
+    enlarge_receive_buffer, master_filters, open_bus)
 
 LOG = logging.getLogger(__name__)
 
 OK, WARN, ERROR = 0, 1, 2
 IDLE = 'idle: no command, holding'  # the normal state between command streams (not a fault)
 BUS_SILENCE = 0.5  # s without any frame at all (by the master's clock): every node is stale
-RECEIVE_BUFFER = 4 << 20  # bytes of socket receive buffer: a second of frames at 1 Mbit/s
 REPEAT_LOG = 10.0  # s between log lines of a fault that lasts
 FAILING_CYCLES = 2  # control periods of failing SYNC/RPDO sends that make a bus fault
 # s a motion start may wait for the drives to reach the targets they hold; longer is a fault
@@ -239,7 +238,7 @@ class DriveMaster:
         if self._bus is None:
             self._bus = open_bus(c.interface, c.channel, c.bitrate, c.udp_port)
         self._bus.set_filters(master_filters(c))
-        _enlarge_receive_buffer(self._bus)
+        enlarge_receive_buffer(self._bus)  # also a bus passed in (a trace, a test's)
         self.network = canopen.Network(self._bus)
         self.network.NOTIFIER_CYCLE = 0.1  # receive timeout: bounds the time stop() takes
         for drive in c.drives:
@@ -1017,24 +1016,6 @@ class DriveMaster:
             sync_errors=sync_errors, rpdo_errors=rpdo_errors,
             largest_receive_delay=receive_delay, largest_frame_gap=frame_gap,
             settle_fault=self._settle_fault)
-
-
-def _enlarge_receive_buffer(bus):
-    """
-    Give the bus socket room for the frames of a receive thread that falls behind.
-
-    A default socket buffer (about 200 kB) holds some 0.1 s of this bus's frames; when the
-    receive thread of a loaded machine is late by more, the kernel drops frames, and a dropped
-    heartbeat is a stale node that was not. The kernel caps the size at net.core.rmem_max.
-    """
-    sockets = [getattr(bus, 'socket', None),  # socketcan
-               getattr(getattr(bus, '_multicast', None), '_socket', None)]  # udp_multicast
-    for sock in sockets:
-        if sock is not None:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
-            except (OSError, AttributeError):
-                pass
 
 
 def _listed(labels, most=6):

@@ -15,7 +15,8 @@ canopen's BaseNode402) can drive them the same way. This module adds the physics
 - the joints take the angles the cable lengths imply (`CableModel.joint_angles`, the inverse
   cable model) with an optional cable-elasticity error (`mock_cable_elasticity`: that fraction
   of every length change is lost to stretch), sampled when an encoder module sends;
-- heartbeats of all nodes come from one thread (not one per node), at the time written to 0x1017.
+- heartbeats of all nodes come from one thread (not one per node), at the time written to 0x1017,
+  and those due at a SYNC go out with its TPDOs (simulated/device.py HeartbeatProducer).
 Fault injection: `stop_heartbeat`, `silence_encoder`, `inject_fault` (EMCY + drive FAULT),
 `restore`.
 """
@@ -188,6 +189,7 @@ class MockRobot:
                 self.network.send_message(cob_id, data)
             except can.CanError:
                 pass  # a real device drops a frame it cannot send
+        self.heartbeat.send_due()  # with the TPDOs: late only as much as they are
 
     def _sample_encoders(self):
         n = self.config.n_sections

@@ -130,13 +130,22 @@ def _split_entry(entry):
 
 
 class HeartbeatProducer:
-    """One thread that sends the heartbeat of every registered device at its 0x1017 time."""
+    """
+    Sends the heartbeat of every registered device at its 0x1017 time.
+
+    From its own thread, and also from the thread that answers SYNC (`send_due`, called with
+    each SYNC): a real device's heartbeat is timed by its firmware, but a simulation on a
+    loaded machine has threads that run late. When the SYNC thread sends what is due with its
+    TPDOs, the heartbeats are late only as much as the TPDOs are, which the master's judgement
+    on bus time allows for, instead of alone, which looks like a lost node.
+    """
 
     def __init__(self, network, lock):
         self._network = network
         self._lock = lock
         self._devices = []
         self._silent = set()
+        self._due = {}  # device id -> monotonic time its next heartbeat is due (under lock)
         self._stop = threading.Event()
         self._thread = None
 
@@ -159,30 +168,35 @@ class HeartbeatProducer:
             self._thread.join(timeout=2.0)
             self._thread = None
 
-    def _run(self):
-        due = {}
-        while not self._stop.is_set():
-            now = time.monotonic()
-            wait = 0.05
+    def send_due(self, now=None):
+        """Send every heartbeat that is due; return the seconds until the next one (<= 0.05)."""
+        now = time.monotonic() if now is None else now
+        wait = 0.05
+        frames = []
+        with self._lock:
             for device in self._devices:
-                with self._lock:
-                    period = device.value(ol.HEARTBEAT_PRODUCER_TIME) / 1000.0 \
-                        if device.has(ol.HEARTBEAT_PRODUCER_TIME) else 0.0
-                    state = device.nmt_state
-                    silent = device.id in self._silent
+                period = device.value(ol.HEARTBEAT_PRODUCER_TIME) / 1000.0 \
+                    if device.has(ol.HEARTBEAT_PRODUCER_TIME) else 0.0
+                state = device.nmt_state
                 if period <= 0 or state == ol.NMT_STATE_BOOTUP:
-                    due.pop(device.id, None)
+                    self._due.pop(device.id, None)
                     continue
-                next_time = due.get(device.id, now)
+                next_time = self._due.get(device.id, now)
                 if now >= next_time:
-                    due[device.id] = max(next_time + period, now)
-                    if not silent:
-                        try:
-                            self._network.send_message(ol.HEARTBEAT_BASE + device.id, [state])
-                        except can.CanError:
-                            pass  # a real device drops a frame it cannot send
-                wait = min(wait, due[device.id] - now)
-            self._stop.wait(max(wait, 0.001))
+                    self._due[device.id] = next_time = max(next_time + period, now)
+                    if device.id not in self._silent:
+                        frames.append((ol.HEARTBEAT_BASE + device.id, [state]))
+                wait = min(wait, next_time - now)
+        for cob_id, data in frames:
+            try:
+                self._network.send_message(cob_id, data)
+            except can.CanError:
+                pass  # a real device drops a frame it cannot send
+        return wait
+
+    def _run(self):
+        while not self._stop.is_set():
+            self._stop.wait(max(self.send_due(), 0.001))
 
 
 class SimulatedDevice(canopen.LocalNode):
