@@ -85,7 +85,8 @@ def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
     again = subprocess.run([installed_executable('demo'), '--from-bag', str(tmp_path / 'bag'),
                             '--output', str(tmp_path / 'again')],
                            capture_output=True, text=True, timeout=120)
-    assert again.returncode == 0, again.stdout + again.stderr
+    # The same verdict, so the same exit status (a timing miss of the run is in its bag).
+    assert again.returncode == result.returncode, again.stdout + again.stderr
     recomputed = json.loads((tmp_path / 'again' / 'summary.json').read_text())
     assert without_files(recomputed) == without_files(summary)
 
