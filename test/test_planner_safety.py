@@ -86,10 +86,10 @@ def run(session, points, judge, max_steps=400):
     first = []  # emit runs with the session's lock held: judge once it is released
     result = session.submit_path(points, emit=first.append)
     for command in first:
-        judge(command, session.status()['path_points'])
+        judge(command, session.status().path_points)
     steps = 0
     while session.state in (FOLLOWING, RETRACTING) and steps < max_steps:
-        judge(session.step(), session.status()['path_points'])
+        judge(session.step(), session.status().path_points)
         steps += 1
     return result, session.status()
 
@@ -102,9 +102,9 @@ def test_the_paper_s_paths_run_to_the_end_unchanged(name):
     session = PlannerSession(config)
     judge = Judge(config)
     _, status = run(session, scenarios.SCENARIOS[name]().resample(0.005).points, judge)
-    assert status['state'] == DONE and status['stop_reason'] == 'end of path'
-    assert status['stats'].blocks == 0 and status['stats'].unconverged_steps == 0
-    assert status['progress'] == pytest.approx(1.0)
+    assert status.state == DONE and status.stop_reason == 'end of path'
+    assert status.stats.blocks == 0 and status.stats.unconverged_steps == 0
+    assert status.progress == pytest.approx(1.0)
     # Far inside the bounds: the defaults leave room (the margin is the README's).
     assert judge.worst['joint_step'] <= 0.2 * config.max_joint_speed * config.step_period
     assert judge.worst['point_step'] <= 0.2 * config.max_body_point_speed * config.step_period
@@ -131,28 +131,28 @@ def test_hard_paths_stop_at_the_last_safe_step_with_the_reason(name):
     judge = Judge(config)
     result, status = run(session, path.resample(0.005).points, judge)
     assert result.accepted
-    assert status['state'] == BLOCKED
-    block = status['stats'].block
+    assert status.state == BLOCKED
+    block = status.stats.block
     assert block.violation.bound in BOUNDS
     assert f'at arc length {block.arc_length:.4f} m' in block.message
     assert block.violation.bound in block.message
-    assert status['stats'].blocks == 1
+    assert status.stats.blocks == 1
     # It stopped before the path turned away, and never called anything done.
     assert block.arc_length <= turned_away + 1e-9
-    assert status['stop_reason'] == f'blocked: {block.violation.bound}'
+    assert status.stop_reason == f'blocked: {block.violation.bound}'
     # Holding: the same command again, velocity 0, still judged.
-    held = status['stats'].commands
+    held = status.stats.commands
     for _ in range(3):
         command = session.step()
-        judge(command, status['path_points'])
+        judge(command, status.path_points)
         assert np.all(command.pitch_velocity == 0.0) and command.feed_velocity == 0.0
-    assert session.status()['stats'].commands == held + 3
-    assert session.status()['stats'].blocks == 1  # one stop, reported once
+    assert session.status().stats.commands == held + 3
+    assert session.status().stats.blocks == 1  # one stop, reported once
     # The step it refused really breaks a bound: the judge agrees it was not safe.
     trial, _ = session._follower.stepped(config.feed_step)
     fork_judge = Judge(config)
     fork_judge.previous = judge.previous
-    assert _breaks_a_bound(fork_judge, trial, config, status['path_points'])
+    assert _breaks_a_bound(fork_judge, trial, config, status.path_points)
 
 
 def _breaks_a_bound(judge, arrangement, config, path_points):
@@ -175,26 +175,26 @@ def test_from_blocked_retract_goes_home_and_a_joinable_path_is_followed():
     # A square corner after 0.3 m: the tip stops at it.
     corner = TargetPath([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.3, 0.3, 0.0]]).resample(0.005)
     _, status = run(session, corner.points, judge)
-    assert status['state'] == BLOCKED
-    assert 0.25 <= status['tip_arc_length'] <= 0.3 + config.max_tip_deviation
+    assert status.state == BLOCKED
+    assert 0.25 <= status.tip_arc_length <= 0.3 + config.max_tip_deviation
     assert session.resume()[0] is False and 'retract' in session.resume()[1]
     # A new path through the tip (straight on) is joined there and followed.
     _, status = run(session, [[0.0, 0.0, 0.0], [0.6, 0.0, 0.0]], judge)
-    assert status['state'] == DONE, status['stats'].block
-    assert status['stop_reason'] == 'end of path' and status['stats'].block is None
-    assert status['feed'] == pytest.approx(0.6, abs=1e-6)
+    assert status.state == DONE, status.stats.block
+    assert status.stop_reason == 'end of path' and status.stats.block is None
+    assert status.feed == pytest.approx(0.6, abs=1e-6)
     path = hard_paths.conic_helix_t0().resample(0.005)
     # Blocked again on the hard path, then retract from there: home, continuously.
     fresh = PlannerSession(config)
     judge = Judge(config)
     _, status = run(fresh, path.points, judge)
-    assert status['state'] == BLOCKED
+    assert status.state == BLOCKED
     assert fresh.retract()[0] and fresh.state == RETRACTING
     for _ in range(400):
-        judge(fresh.step(), status['path_points'])
+        judge(fresh.step(), status.path_points)
         if fresh.state != RETRACTING:
             break
-    assert fresh.state == IDLE and fresh.status()['feed'] == 0.0
+    assert fresh.state == IDLE and fresh.status().feed == 0.0
     assert fresh.reset()[0]
 
 
@@ -205,9 +205,9 @@ def test_the_clamped_plain_method_is_stopped_when_its_body_leaves_the_corridor()
     session = PlannerSession(config)
     judge = Judge(config)
     _, status = run(session, scenarios.s_bend().resample(0.005).points, judge)
-    assert status['state'] == BLOCKED
-    assert status['stats'].block.violation.bound in ('max_tip_deviation', 'max_body_deviation')
-    assert status['stats'].clamped_steps > 0
+    assert status.state == BLOCKED
+    assert status.stats.block.violation.bound in ('max_tip_deviation', 'max_body_deviation')
+    assert status.stats.clamped_steps > 0
 
 
 # ---------------------------------------------------------------- any path, any snake
@@ -266,28 +266,28 @@ def test_no_command_breaks_a_limit_jumps_or_leaves_the_corridor(config, path):
     if not result.accepted:
         assert judge.commands == 0
         return
-    assert status['state'] in (FOLLOWING, DONE, BLOCKED)
-    event(f'ended {status["state"]}')
+    assert status.state in (FOLLOWING, DONE, BLOCKED)
+    event(f'ended {status.state}')
     event(f'commands >= {10 ** int(math.log10(max(judge.commands, 1)))}')
-    if status['state'] == BLOCKED:
-        event(f'blocked by {status["stats"].block.violation.bound}')
-    if status['state'] == BLOCKED:
-        block = status['stats'].block
+    if status.state == BLOCKED:
+        event(f'blocked by {status.stats.block.violation.bound}')
+    if status.state == BLOCKED:
+        block = status.stats.block
         assert block.violation.bound in BOUNDS and block.violation.bound in block.message
         assert block.violation.value > block.violation.limit
-        judge(session.step(), status['path_points'])  # the hold is safe too
-    forecast = status['forecast']
-    if status['state'] != FOLLOWING and status['stats'].paths_accepted == 1:
+        judge(session.step(), status.path_points)  # the hold is safe too
+    forecast = status.forecast
+    if status.state != FOLLOWING and status.stats.paths_accepted == 1:
         # The preview said what the follow then did.
-        assert forecast.steps == status['stats'].steps
-        assert forecast.stop_reason == status['stop_reason']
-        assert forecast.followable_to == pytest.approx(status['tip_arc_length'], abs=1e-12)
-    if status['state'] == DONE:
-        assert status['stop_reason'] in ('end of path', 'feed stroke')
-        if status['stop_reason'] == 'end of path':
+        assert forecast.steps == status.stats.steps
+        assert forecast.stop_reason == status.stop_reason
+        assert forecast.followable_to == pytest.approx(status.tip_arc_length, abs=1e-12)
+    if status.state == DONE:
+        assert status.stop_reason in ('end of path', 'feed stroke')
+        if status.stop_reason == 'end of path':
             # Done at the end only with the tip on the end.
             tip = judge.previous[2][-1]
-            assert np.linalg.norm(tip - status['path_points'][-1]) <= config.max_tip_deviation
+            assert np.linalg.norm(tip - status.path_points[-1]) <= config.max_tip_deviation
 
 
 # ---------------------------------------------------------------- the preview
@@ -301,19 +301,19 @@ def test_the_preview_forecasts_what_the_follow_then_does(name):
     session = PlannerSession(config)
     judge = Judge(config)
     result, _ = run(session, path.resample(0.005).points, judge, max_steps=0)
-    forecast = session.status()['forecast']
+    forecast = session.status().forecast
     assert result.accepted and forecast is not None
     while session.state == FOLLOWING:
-        judge(session.step(), session.status()['path_points'])
+        judge(session.step(), session.status().path_points)
     status = session.status()
-    assert forecast.steps == status['stats'].steps
-    assert forecast.followable_to == pytest.approx(status['tip_arc_length'], abs=1e-12)
-    assert forecast.stop_reason == status['stop_reason']
-    assert forecast.followable == (status['state'] == DONE)
-    assert forecast.tip_deviation_max == pytest.approx(status['stats'].max_tip_deviation)
-    assert forecast.body_deviation_max == pytest.approx(status['stats'].max_body_deviation)
-    if status['state'] == BLOCKED:
-        block = status['stats'].block
+    assert forecast.steps == status.stats.steps
+    assert forecast.followable_to == pytest.approx(status.tip_arc_length, abs=1e-12)
+    assert forecast.stop_reason == status.stop_reason
+    assert forecast.followable == (status.state == DONE)
+    assert forecast.tip_deviation_max == pytest.approx(status.stats.max_tip_deviation)
+    assert forecast.body_deviation_max == pytest.approx(status.stats.max_body_deviation)
+    if status.state == BLOCKED:
+        block = status.stats.block
         assert forecast.violation == block.violation
         assert forecast.blocked_at >= forecast.followable_to
         assert 'then blocked at arc length' in forecast.describe()
@@ -327,10 +327,10 @@ def test_infeasible_paths_rejected_up_front_when_so_configured():
     result = session.submit_path(hard_paths.u_turn().resample(0.005).points)
     assert not result.accepted and session.state == IDLE
     assert 'not followable' in result.reason and 'then blocked at arc length' in result.reason
-    assert session.status()['stats'].commands == 0
+    assert session.status().stats.commands == 0
     result = session.submit_path(scenarios.s_bend().resample(0.005).points)
     assert result.accepted and session.state == FOLLOWING
-    assert session.status()['forecast'].followable
+    assert session.status().forecast.followable
     with pytest.raises(Exception, match='infeasible_path'):
         PlannerConfig(infeasible_path='maybe').check()
 
@@ -348,12 +348,12 @@ def test_a_newer_path_waiting_stops_the_dry_run_and_supersedes_a_path_checked_up
     strict = PlannerSession(PlannerConfig(infeasible_path='reject'))
     result = strict.submit_path(points, newer_waiting=newer_after(20))
     assert result.superseded and not result.accepted and strict.state == IDLE
-    stats = strict.status()['stats']
+    stats = strict.status().stats
     assert (stats.paths_superseded, stats.paths_rejected, stats.commands) == (1, 0, 0)
     # Following as it comes: the path is taken up at once, only its forecast is cut short.
     polls.clear()
     session = PlannerSession(PlannerConfig())
     result = session.submit_path(points, newer_waiting=newer_after(20))
     assert result.accepted and session.state == FOLLOWING
-    forecast = session.status()['forecast']
+    forecast = session.status().forecast
     assert forecast.stop_reason == 'cancelled' and forecast.steps == 20

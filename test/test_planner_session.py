@@ -67,12 +67,12 @@ def test_states_through_a_whole_motion():
     assert session.resume()[0] and session.state == FOLLOWING
     while session.state == FOLLOWING:
         session.step()
-    assert session.state == DONE and session.status()['stop_reason'] == 'end of path'
+    assert session.state == DONE and session.status().stop_reason == 'end of path'
     assert session.retract()[0] and session.state == RETRACTING
     while session.state == RETRACTING:
         command = session.step()
     assert session.state == IDLE and command.feed == 0.0
-    assert session.reset()[0] and session.status()['stats'].steps == 0
+    assert session.reset()[0] and session.status().stats.steps == 0
 
 
 def test_geometry_changes_only_while_idle_timing_only_while_still():
@@ -101,7 +101,7 @@ def test_a_join_overtaken_by_steps_is_redone():
     calls = []
 
     def join_while_stepping(snapshot, new_path, config):
-        calls.append(snapshot['version'])
+        calls.append(snapshot.version)
         if len(calls) <= 3:
             session.step()  # the step timer overtakes the optimistic join
         return original(snapshot, new_path, config)
@@ -111,8 +111,8 @@ def test_a_join_overtaken_by_steps_is_redone():
     assert result.accepted
     status = session.status()
     # Three optimistic tries were overtaken, the fourth ran under the lock.
-    assert len(calls) == 4 and status['stats'].steps == 4 and status['state'] == FOLLOWING
-    assert status['tip_arc_length'] == pytest.approx(4 * 0.005, abs=2e-3)
+    assert len(calls) == 4 and status.stats.steps == 4 and status.state == FOLLOWING
+    assert status.tip_arc_length == pytest.approx(4 * 0.005, abs=2e-3)
 
 
 def test_a_path_starting_near_the_entry_point_is_joined_there():
@@ -120,6 +120,6 @@ def test_a_path_starting_near_the_entry_point_is_joined_there():
     offset = line(0.2) + [0.0, 0.004, 0.0]  # 4 mm beside the feed axis: within 10 mm
     result = session.submit_path(offset)
     assert result.accepted and session.state == FOLLOWING
-    np.testing.assert_allclose(session.status()['path_points'][0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(session.status().path_points[0], [0.0, 0.0, 0.0])
     too_far = PlannerSession(PlannerConfig()).submit_path(line(0.2) + [0.0, 0.02, 0.0])
     assert not too_far.accepted and 'entry point' in too_far.reason

@@ -84,7 +84,7 @@ def test_interlock_holds_a_new_motion_until_lifted():
     emitted = []
     result = session.submit_path(line(0.2), emit=emitted.append)
     assert result.accepted and result.command is None and not emitted
-    assert session.state == PAUSED and session.status()['held']
+    assert session.state == PAUSED and session.status().held
     assert session.step() is None
     ok, message = session.resume()
     assert not ok and 'waiting for the robot' in message
@@ -144,7 +144,7 @@ def test_journal_record_replays_to_the_same_pose():
     assert fresh.retract()[0]
     while fresh.state != IDLE:
         fresh.step()
-    assert fresh.status()['feed'] == 0.0
+    assert fresh.status().feed == 0.0
     # A planner with other planning parameters refuses the record.
     with pytest.raises(ValueError, match='feed_step'):
         PlannerSession(PlannerConfig(feed_step=0.004)).replay(record)
@@ -195,7 +195,7 @@ def test_a_held_motion_rewinds_to_a_robot_that_stopped_behind():
     follower, path, arrangement = session.replay(record, feed=0.1023)
     pose = session.replayed_pose(arrangement)
     ok, message = session.rewind(record, follower, path, arrangement, pose)
-    assert ok and 'feed 0.1023 m' in message and session.status()['held']
+    assert ok and 'feed 0.1023 m' in message and session.status().held
     session.interlock('')
     assert session.state == FOLLOWING
     assert session.step().feed == pytest.approx(0.1073)

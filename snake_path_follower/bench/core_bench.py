@@ -353,7 +353,7 @@ def step_time_suite(repeats=3):
             before = time.perf_counter()
             session.step()  # one hold (blocked: velocity 0; done: nothing)
             session_times.append(time.perf_counter() - before)
-            stops['planner'] = session.status()['stop_reason'] or session.state
+            stops['planner'] = session.status().stop_reason or session.state
             if run:  # the first run warms up
                 runs['core'].append(times)
                 runs['planner'].append(session_times)

@@ -262,8 +262,8 @@ class Planner(Node):
             status = self._session.status()
             # Throttled: online planners re-send paths often; diagnostics count every one.
             self.get_logger().info(
-                f'path of {poses} poses accepted ({status["path_length"]:.3f} m '
-                f'to follow), {status["state"]}', throttle_duration_sec=LOG_THROTTLE)
+                f'path of {poses} poses accepted ({status.path_length:.3f} m '
+                f'to follow), {status.state}', throttle_duration_sec=LOG_THROTTLE)
         elif result.superseded:
             self.get_logger().info(f'path of {poses} poses superseded by a newer one while '
                                    'it was checked', throttle_duration_sec=LOG_THROTTLE)
@@ -320,24 +320,24 @@ class Planner(Node):
 
     def _publish_diagnostics(self):
         status = self._session.status()
-        stats = status['stats']
+        stats = status.stats
         rejected_last = stats.last_rejected_at > stats.last_accepted_at
         level = DiagnosticStatus.OK
         robot_level, robot_values = self._robot.report()
-        if status['state'] in (ERROR, BLOCKED) or robot_level == ROBOT_ERROR:
+        if status.state in (ERROR, BLOCKED) or robot_level == ROBOT_ERROR:
             level = DiagnosticStatus.ERROR
         elif (rejected_last or not stats.converged or stats.clamped_steps
               or robot_level == ROBOT_WARN):
             level = DiagnosticStatus.WARN
         values = {
-            'state': status['state'],
-            'paused_from': status['resume_state'],
-            'stop_reason': status['stop_reason'],
-            'progress': f'{status["progress"]:.4f}',
-            'tip_arc_length_m': f'{status["tip_arc_length"]:.6f}',
-            'path_length_m': f'{status["path_length"]:.6f}',
-            'feed_m': f'{status["feed"]:.6f}',
-            'feed_stroke_m': f'{status["stroke"]:.6f}',
+            'state': status.state,
+            'paused_from': status.resume_state,
+            'stop_reason': status.stop_reason,
+            'progress': f'{status.progress:.4f}',
+            'tip_arc_length_m': f'{status.tip_arc_length:.6f}',
+            'path_length_m': f'{status.path_length:.6f}',
+            'feed_m': f'{status.feed:.6f}',
+            'feed_stroke_m': f'{status.stroke:.6f}',
             'tip_deviation_m': f'{stats.tip_deviation:.6g}',
             'body_deviation_m': f'{stats.body_deviation:.6g}',
             'max_tip_deviation_m': f'{stats.max_tip_deviation:.6g}',
@@ -363,7 +363,7 @@ class Planner(Node):
             **robot_values,
             'blocks': str(stats.blocks),
         }
-        forecast = status['forecast']
+        forecast = status.forecast
         if forecast is not None:
             values.update({
                 'forecast': forecast.describe(),
@@ -390,7 +390,7 @@ class Planner(Node):
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status.append(DiagnosticStatus(
-            level=level, name=self._status_name, message=status['state'],
+            level=level, name=self._status_name, message=status.state,
             hardware_id=self.get_name(),  # the planner is software: no device, its node
             values=[KeyValue(key=k, value=v) for k, v in values.items()]))
         self._diagnostics_publisher.publish(msg)
@@ -403,17 +403,17 @@ class Planner(Node):
 
     def _publish_markers(self):
         status = self._session.status()
-        if status['version'] == self._marker_version:
+        if status.version == self._marker_version:
             return
-        self._marker_version = status['version']
+        self._marker_version = status.version
         header_stamp = self.get_clock().now().to_msg()
         frame = self._session.config.frame_id
         markers = MarkerArray()
         followable, blocked = _forecast_points(status)
         specs = (
-            ('path', Marker.LINE_STRIP, status['path_points'], 0.003, (0.2, 0.6, 1.0, 0.8)),
-            ('body', Marker.LINE_STRIP, status['body_points'], 0.012, (1.0, 0.55, 0.1, 1.0)),
-            ('joints', Marker.SPHERE_LIST, status['body_points'], 0.025, (0.9, 0.1, 0.1, 1.0)),
+            ('path', Marker.LINE_STRIP, status.path_points, 0.003, (0.2, 0.6, 1.0, 0.8)),
+            ('body', Marker.LINE_STRIP, status.body_points, 0.012, (1.0, 0.55, 0.1, 1.0)),
+            ('joints', Marker.SPHERE_LIST, status.body_points, 0.025, (0.9, 0.1, 0.1, 1.0)),
             # The preview: the part that can be followed (green), the first blocked point (red).
             ('forecast_followable', Marker.LINE_STRIP, followable, 0.006, (0.1, 0.8, 0.2, 0.9)),
             ('forecast_blocked', Marker.SPHERE_LIST, blocked, 0.03, (1.0, 0.0, 0.0, 1.0)),
@@ -443,7 +443,7 @@ def _degrees(limits):
 
 def _forecast_points(status):
     """Return (the followable part of the path, [the first blocked point]) of the forecast."""
-    forecast, path = status['forecast'], status['path_points']
+    forecast, path = status.forecast, status.path_points
     if forecast is None or len(path) < 2:
         return path[:0], path[:0]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])

@@ -264,9 +264,9 @@ class RobotLink:
     def _check(self):
         status = self._session.status()
         now = self._clock()
-        if status['state'] in MOVING:
+        if status.state in MOVING:
             self._last_motion = now
-        at_rest = status['state'] not in MOVING and now - self._last_motion >= \
+        at_rest = status.state not in MOVING and now - self._last_motion >= \
             supervision.SETTLE_TIME
         if self._pending is not None:
             if self.watch.description_problem != '' or not self.watch.fresh():
@@ -274,15 +274,15 @@ class RobotLink:
                 return
             self._try_restore()
             status = self._session.status()
-        planned = Pose(status['pitch'], status['yaw'], status['feed'])
+        planned = Pose(status.pitch, status.yaw, status.feed)
         config = self._session.config
         allowance = self.watch.feed_tolerance + config.feed_step * max(
             supervision.FOLLOW_STEPS, supervision.FOLLOW_TIME / config.step_period)
         verdict = self.watch.verdict(planned, check_pose=at_rest, follow_allowance=allowance)
-        if (at_rest and verdict.level == supervision.ERROR and status['held']
+        if (at_rest and verdict.level == supervision.ERROR and status.held
                 and self.watch.fresh() and self._rewind()):
             status = self._session.status()
-            planned = Pose(status['pitch'], status['yaw'], status['feed'])
+            planned = Pose(status.pitch, status.yaw, status.feed)
             verdict = self.watch.verdict(planned, check_pose=at_rest,
                                          follow_allowance=allowance)
         self._apply(verdict)

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, fields, replace
 import math
 import threading
 import time
+from typing import Optional
 
 import numpy as np
 
@@ -228,6 +229,57 @@ class Block:
     message: str
 
 
+@dataclass(frozen=True)
+class SessionStatus:
+    """A consistent view of the session for diagnostics and markers (`PlannerSession.status`)."""
+
+    state: str
+    resume_state: str         # the motion a pause goes back to ('' unless paused)
+    stop_reason: str
+    progress: float           # tip arc length over path length, 0..1
+    tip_arc_length: float     # m along the path
+    path_length: float        # m (0 without a path)
+    feed: float               # of the last command, m
+    stroke: float             # m
+    stats: 'Stats'            # a copy
+    path_points: np.ndarray   # (N, 3) m, empty without a path
+    body_points: np.ndarray   # (n + 1, 3) m, a copy
+    pitch: np.ndarray         # of the last command, rad, a copy
+    yaw: np.ndarray           # of the last command, rad, a copy
+    version: int              # changes whenever anything above does
+    interlock: str            # why nothing is commanded ('' when nothing holds it)
+    held: bool                # paused by the interlock, not by the operator
+    forecast: Optional[preview.Forecast]  # dry run of the path, None until it is in
+
+
+@dataclass(frozen=True)
+class MotionSnapshot:
+    """The motion a new path is joined onto, read under the lock and used without it."""
+
+    version: int
+    state: str
+    resume_state: str
+    path: Optional[TargetPath]          # being followed
+    tip: np.ndarray           # (3,) m, a copy
+    follower: Optional[PathFollower]    # a copy of the session's
+    tip_arc_length: float
+    feed: float
+    body: safety.Body         # of the last command
+
+
+NEW = 'new'
+SPLICE = 'splice'
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How a new path joins the motion: from the entry point (`NEW`) or at the tip (`SPLICE`)."""
+
+    kind: str
+    path: TargetPath          # to follow from now on
+    follower: PathFollower    # on that path
+
+
 @dataclass
 class Stats:
     """Counters and last-step figures reported on diagnostics."""
@@ -390,7 +442,7 @@ class PlannerSession:
                     return self._reject(f'path not followable (infeasible_path: reject): '
                                         f'{forecast.describe()}')
             with self._lock:
-                if self._version == snapshot['version']:
+                if self._version == snapshot.version:
                     result = self._hand_over(plan, emit)
                     break
         else:
@@ -425,9 +477,9 @@ class PlannerSession:
 
     def _preview(self, plan, snapshot, config, cancelled=None):
         """Return the core.preview Forecast of following a joined path from the snapshot."""
-        start_arc = 0.0 if plan['kind'] == 'new' else snapshot['tip_arc_length']
-        return preview.preview(plan['follower'], config.safety_limits(), config.limit_array(),
-                               snapshot['body'], config.feed_step, cancelled=cancelled,
+        start_arc = 0.0 if plan.kind == NEW else snapshot.tip_arc_length
+        return preview.preview(plan.follower, config.safety_limits(), config.limit_array(),
+                               snapshot.body, config.feed_step, cancelled=cancelled,
                                start_arc=start_arc)
 
     def reject(self, reason):
@@ -448,26 +500,26 @@ class PlannerSession:
         return SubmitResult(False, reason)
 
     def _snapshot(self):
-        return {
-            'version': self._version, 'state': self._state, 'resume': self._resume_state,
-            'path': self._path, 'tip': self._body[-1].copy(),
+        """Return the MotionSnapshot a new path is joined onto (lock held)."""
+        return MotionSnapshot(
+            version=self._version, state=self._state, resume_state=self._resume_state,
+            path=self._path, tip=self._body[-1].copy(),
             # O(1), and replace_path on the copy builds its own working path.
-            'follower': self._follower.copy() if self._follower is not None else None,
-            'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
-            'body': preview.body_of(self._pitch, self._yaw, self._body),
-        }
+            follower=self._follower.copy() if self._follower is not None else None,
+            tip_arc_length=self._tip_arc_length, feed=self._feed,
+            body=preview.body_of(self._pitch, self._yaw, self._body))
 
     def _join(self, snapshot, path, config):
         """Work out how `path` joins the current motion; raise PathError if it cannot."""
-        state = snapshot['state']
-        if state == RETRACTING or (state == PAUSED and snapshot['resume'] == RETRACTING):
+        state = snapshot.state
+        if state == RETRACTING or (state == PAUSED and snapshot.resume_state == RETRACTING):
             raise PathError('the planner is retracting; send the path once it is idle')
         if state == ERROR:
             raise PathError(f'the planner is in error ({self.stats.error}); '
                             'retract or reset first')
-        if state == DONE and snapshot['feed'] >= self._model_stroke() - 1e-9:
+        if state == DONE and snapshot.feed >= self._model_stroke() - 1e-9:
             raise PathError('the feed stroke is used up; retract before following a new path')
-        tip = snapshot['tip']
+        tip = snapshot.tip
         arc, distance = path.nearest(tip)
         if distance > config.path_tolerance:
             where = 'entry point' if state == IDLE else 'tip'
@@ -486,12 +538,11 @@ class PlannerSession:
                 tolerance=config.iteration_tolerance, max_iterations=config.max_iterations,
                 tip_tolerance=config.max_tip_deviation,
                 body_tolerance=config.max_body_deviation)
-            return {'kind': 'new', 'path': joined, 'follower': follower}
-        joined = snapshot['path'].splice(path, snapshot['tip_arc_length'],
-                                         config.path_tolerance)
-        follower = snapshot['follower']
+            return Plan(NEW, joined, follower)
+        joined = snapshot.path.splice(path, snapshot.tip_arc_length, config.path_tolerance)
+        follower = snapshot.follower
         follower.replace_path(joined)  # the expensive part, on the copy, without the lock
-        return {'kind': 'splice', 'path': joined, 'follower': follower}
+        return Plan(SPLICE, joined, follower)
 
     @staticmethod
     def _path_from(path, arc, distance):
@@ -508,17 +559,17 @@ class PlannerSession:
 
     def _hand_over(self, plan, emit):
         """Install a joined path (lock held); start moving from idle or done."""
-        self._follower = plan['follower']
-        if plan['kind'] == 'new':
+        self._follower = plan.follower
+        if plan.kind == NEW:
             self._tip_arc_length = 0.0
-        self._path = plan['path']
+        self._path = plan.path
         self._version += 1
         self._generation += 1
         self._forecast = None  # until the preview of this path is in
         self.stats.paths_accepted += 1
         self.stats.last_accepted_at = self._clock()
         command = None
-        nothing_ahead = plan['path'].length - self._tip_arc_length < 1e-9
+        nothing_ahead = plan.path.length - self._tip_arc_length < 1e-9
         starts = self._state in (IDLE, BLOCKED) or (self._state == DONE and not nothing_ahead)
         if self._interlock and starts:
             self._state, self._resume_state, self._held = PAUSED, FOLLOWING, True
@@ -744,32 +795,32 @@ class PlannerSession:
         return self._state
 
     def status(self):
-        """Return a consistent snapshot of the state and figures for diagnostics and markers."""
+        """Return a consistent SessionStatus of the state and figures (diagnostics, markers)."""
         with self._lock:
             stats = replace(self.stats)
             path_length = self._path.length if self._path is not None else 0.0
             progress = (min(1.0, self._tip_arc_length / path_length)
                         if path_length > 0.0 else 0.0)
-            return {
-                'state': self._state,
-                'resume_state': self._resume_state if self._state == PAUSED else '',
-                'stop_reason': self._stop_reason,
-                'progress': progress,
-                'tip_arc_length': self._tip_arc_length,
-                'path_length': path_length,
-                'feed': self._feed,
-                'stroke': self._config.stroke,
-                'stats': stats,
-                'path_points': (np.asarray(self._path.points)
-                                if self._path is not None else np.zeros((0, 3))),
-                'body_points': self._body.copy(),
-                'pitch': self._pitch.copy(),
-                'yaw': self._yaw.copy(),
-                'version': self._version,
-                'interlock': self._interlock,
-                'held': self._held,
-                'forecast': self._forecast,
-            }
+            return SessionStatus(
+                state=self._state,
+                resume_state=self._resume_state if self._state == PAUSED else '',
+                stop_reason=self._stop_reason,
+                progress=progress,
+                tip_arc_length=self._tip_arc_length,
+                path_length=path_length,
+                feed=self._feed,
+                stroke=self._config.stroke,
+                stats=stats,
+                path_points=(np.asarray(self._path.points)
+                             if self._path is not None else np.zeros((0, 3))),
+                body_points=self._body.copy(),
+                pitch=self._pitch.copy(),
+                yaw=self._yaw.copy(),
+                version=self._version,
+                interlock=self._interlock,
+                held=self._held,
+                forecast=self._forecast,
+            )
 
     # ---------------------------------------------------------------- interlock
 
