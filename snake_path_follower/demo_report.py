@@ -19,7 +19,7 @@ import os
 import numpy as np
 from snake_path_follower import demo_verdict
 from snake_path_follower.core import forward_kinematics, TargetPath
-from snake_path_follower.core.kinematics import bending_of, joint_names
+from snake_path_follower.core.kinematics import bending_of, FEED_JOINT, joint_names
 from snake_path_follower.path_files import scenario_names, scenario_points
 from snake_path_follower.recording import read_bag
 
@@ -266,10 +266,10 @@ def measured_body_samples(run, link_lengths, count=12):
     """Return a few measured body poses (encoders + feed) for the envelope plot."""
     m_time, m_pos, _ = run.measured.arrays()
     names = run.measured.names
-    if not len(m_time) or 'feed' not in names:
+    if not len(m_time) or FEED_JOINT not in names:
         return []
     pitch, yaw = split_joint_angles(names, m_pos)
-    feed = m_pos[:, names.index('feed')]
+    feed = m_pos[:, names.index(FEED_JOINT)]
     picks = np.linspace(0, len(m_time) - 1, count).astype(int)
     return body_points(feed[picks], pitch[picks], yaw[picks], link_lengths)
 

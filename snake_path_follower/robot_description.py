@@ -41,6 +41,20 @@ class DescriptionError(ValueError):
     """A robot description that cannot be used; the message names the entry and says why."""
 
 
+class ConfigError(ValueError):
+    """A configuration (planner or hardware) that cannot be used; the message says why."""
+
+
+def body_length(link_lengths):
+    """Return the length of the body (m): the sum of the link lengths."""
+    return float(sum(float(v) for v in link_lengths))
+
+
+def feed_travel(link_lengths, feed_stroke):
+    """Return the feed stroke in m: `feed_stroke`, where 0 means the body length."""
+    return float(feed_stroke) if feed_stroke > 0.0 else body_length(link_lengths)
+
+
 def _field(default, description, kind, per=None):
     """Metadata of one entry: default, description, kind (float/int/floats/ints), per."""
     return {'default': default, 'description': description, 'kind': kind, 'per': per}
@@ -268,12 +282,12 @@ class RobotDescription:
 
     @property
     def total_length(self):
-        return float(sum(self.link_lengths))
+        return body_length(self.link_lengths)
 
     @property
     def stroke(self):
         """Return the feed stroke in m (0 in the entry means the total body length)."""
-        return self.feed_stroke if self.feed_stroke > 0.0 else self.total_length
+        return feed_travel(self.link_lengths, self.feed_stroke)
 
     def snake_model(self):
         """Return the core's model: link lengths, per-joint limits, feed stroke."""
@@ -343,7 +357,7 @@ def planning_problems(link_lengths, joint_limits, feed_stroke):
         found.append(f'joint_limits needs 1 or {n} values (one per joint), got {len(limits)}')
     elif not all(math.isfinite(v) and 1e-3 <= v < math.pi / 2 for v in limits):
         found.append(f'joint_limits must each be in [0.001, pi/2) rad, got {limits}')
-    total = sum(lengths)
+    total = body_length(lengths)
     if not (math.isfinite(feed_stroke) and 0.0 <= feed_stroke <= total + 1e-12):
         found.append(f'feed_stroke must be 0 (= body length) or up to the body length '
                      f'({total:.4g} m), got {feed_stroke}')

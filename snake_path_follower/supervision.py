@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from snake_path_follower.core.kinematics import joint_names
+from snake_path_follower.core.kinematics import FEED_JOINT, joint_names
 from snake_path_follower.robot_description import (
     describe_differences, DescriptionError, RobotDescription)
 
@@ -36,7 +36,6 @@ FEED_TOLERANCE = 0.002  # m
 JOINT_STATES_TIMEOUT = 0.5  # s (10 joint_states periods of the bridge)
 # At rest for this long (s) after the last motion command, the measured pose must agree.
 SETTLE_TIME = 1.0
-FEED_JOINT = 'feed'
 NOT_RESPONDING = 'robot not responding'
 NOT_FOLLOWING = 'robot does not follow the commands'
 # While moving, the measured feed may lag the commands by this many steps (drive lag, one

@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.drive_master import IDLE
 from snake_path_follower.hardware.mock_robot import MockRobot
+from snake_path_follower.nodes.conversions import stamp_seconds
 from snake_path_follower.nodes.hardware_bridge import HardwareBridge
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
 from snake_path_follower.robot_description import ENTRIES as ROBOT_ENTRIES, RobotDescription
@@ -147,8 +148,7 @@ def test_measured_joint_states_follow_the_commands_every_50_ms(settled_heap, ros
     # when the bridge published each message, on this clock (stamps are the bridge's ROS
     # time, the same clock as the harness node's): no transport jitter in the comparison
     offset = time.monotonic() - ros.node.get_clock().now().nanoseconds * 1e-9
-    published = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 + offset
-                          for m in messages])
+    published = np.array([stamp_seconds(m.header.stamp) + offset for m in messages])
     measured = np.array([m.position for m in messages])
     assert list(messages[-1].name) == NAMES + ['feed']
     moving = (published > start + 0.5) & (published < start + 2.4)
@@ -306,8 +306,7 @@ def test_installed_executables_bridge_and_simulated_robot_in_two_processes(ros):
         stream.stop()
         # as published by the other process (its stamps), not as this process got round
         # to receiving them
-        arrivals = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-                             for m in states.messages[-60:]])
+        arrivals = np.array([stamp_seconds(m.header.stamp) for m in states.messages[-60:]])
         periods = np.diff(arrivals)
         mean = mean_period(arrivals)
         print(f'subprocess joint_states: mean {mean * 1e3:.2f} ms, p99 jitter '

@@ -15,7 +15,7 @@ from ros_support import LATCHED_PATH, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
-from snake_path_follower.nodes.conversions import joint_names
+from snake_path_follower.nodes.conversions import joint_names, stamp_seconds
 from snake_path_follower.nodes.planner import Planner
 from snake_path_follower.nodes.planner_session import PlannerConfig
 from snake_path_follower.nodes.qos import VOLATILE_PATH
@@ -180,7 +180,7 @@ def test_s_bend_followed_to_done_matches_core_within_limits(ros):
                                atol=1e-9)
     assert rig.joints.last().name == joint_names(6)
     assert rig.feed.last().name == ['feed']
-    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in rig.joints.messages]
+    stamps = [stamp_seconds(m.header.stamp) for m in rig.joints.messages]
     assert all(b >= a for a, b in zip(stamps, stamps[1:])) and stamps[0] > 0
     assert status['name'] == 'planner: planner' and status['level'] == DiagnosticStatus.OK
     assert float(status['progress']) == pytest.approx(1.0, abs=1e-3)

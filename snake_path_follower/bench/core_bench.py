@@ -15,6 +15,7 @@ import numpy as np
 
 from snake_path_follower.bench.metrics import deviation_summary, PathDistance, time_summary
 from snake_path_follower.core import PathFollower, scenarios, SnakeModel
+from snake_path_follower.core.follower import INTERPOLATIONS
 
 # The paper's manipulator and its S-bend set-up (doc: shared/notes/paper-targets.md).
 LINK_LENGTH = 0.185
@@ -23,7 +24,6 @@ JOINT_LIMIT = math.radians(30.0)
 TOLERANCE = math.radians(0.01)
 INTERVAL = 0.005
 SCENARIO_NAMES = ('s_bend', 'conic_helix')
-INTERPOLATIONS = ('triangle', 'proportional')
 # Untimed steps before the timed runs: a whole 5 mm S-bend run, a fraction of the long ones.
 WARMUP_STEPS = 300
 

@@ -194,6 +194,7 @@ def _measure_nodes(duration_s, latency_trials):
     from std_srvs.srv import Trigger
     from snake_path_follower.core import scenarios
     from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
+    from snake_path_follower.nodes.conversions import stamp_seconds
     from snake_path_follower.nodes.path_publisher import path_message
     from snake_path_follower.nodes.qos import LATCHED_PATH
 
@@ -222,7 +223,7 @@ def _measure_nodes(duration_s, latency_trials):
     def on_state(msg):
         now = time.perf_counter()
         with lock:
-            states.append((now, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec))
+            states.append((now, stamp_seconds(msg.header.stamp)))
 
     def on_diagnostics(msg):
         for status in msg.status:

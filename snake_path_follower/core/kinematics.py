@@ -174,6 +174,10 @@ def clamp_to_cone(pitch, yaw, limits):
     return pitch, yaw, over
 
 
+# The name of the feed axis in the ROS interface (sensor_msgs/JointState), after the joints'.
+FEED_JOINT = 'feed'
+
+
 def joint_names(n_sections):
     """
     Return the names of the 2 n joint axes in command order: joint_1_pitch, joint_1_yaw, ...

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from snake_path_follower.core.joint_search import triangle_point
+
 # Consecutive points closer than this (m) are one point: a repeated sample, not a segment.
 REPEAT_DISTANCE = 1e-12
 
@@ -156,15 +158,9 @@ class TargetPath:
                 k += 1
             if not found:
                 break
-            # Exit point of the sphere on segment (p, q): the root nearest q.
-            ex, ey, ez = px - qx, py - qy, pz - qz
-            g = math.sqrt(ex * ex + ey * ey + ez * ez)
-            ex, ey, ez = ex / g, ey / g, ez / g
-            wx, wy, wz = qx - ax, qy - ay, qz - az
-            b = wx * ex + wy * ey + wz * ez
-            disc = b * b - (wx * wx + wy * wy + wz * wz) + r2
-            t = -b - math.sqrt(max(disc, 0.0))
-            ax, ay, az = qx + t * ex, qy + t * ey, qz + t * ez
+            # Exit point of the sphere on segment (p, q): the root nearest q, as for a joint.
+            ax, ay, az = triangle_point(ax, ay, az, px, py, pz, qx, qy, qz,
+                                        dx * dx + dy * dy + dz * dz, r2)
             out.append((ax, ay, az))
             px, py, pz = ax, ay, az
         end = (xs[last], ys[last], zs[last])

@@ -26,8 +26,10 @@ import numpy as np
 from snake_path_follower.core.kinematics import joint_names
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.cable_model import DriveLimits
+# ConfigError (an invalid hardware value, with the parameter's name) is defined once, beside
+# the robot description; the hardware and the bridge import it from here too.
 from snake_path_follower.robot_description import (
-    DescriptionError, ENTRIES as ROBOT_ENTRIES, RobotDescription)
+    ConfigError, DescriptionError, ENTRIES as ROBOT_ENTRIES, RobotDescription)
 
 # Former name of `joint_limits` (one value for all joints), still accepted by from_dict.
 _RENAMED = {'joint_limit': 'joint_limits'}
@@ -59,10 +61,6 @@ DEFAULTS = {
     'mock_speed_factor': (2.0, 'mock: drive speed limit as a multiple of the command limits'),
     'mock_cable_elasticity': (0.0, 'mock: fraction of every length change lost to stretch'),
 }
-
-
-class ConfigError(ValueError):
-    """An invalid hardware configuration value, with the parameter's name."""
 
 
 @dataclass

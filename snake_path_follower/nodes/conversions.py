@@ -13,9 +13,8 @@ from nav_msgs.msg import Path
 import numpy as np
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
-from snake_path_follower.core.kinematics import joint_names  # noqa: F401 (re-exported)
-
-FEED_JOINT = 'feed'
+from snake_path_follower.core.kinematics import (  # noqa: F401 (re-exported)
+    FEED_JOINT, joint_names)
 
 
 class PathMessageError(ValueError):
@@ -212,6 +211,11 @@ def interleave(pitch, yaw):
     values[0::2] = pitch
     values[1::2] = yaw
     return [float(v) for v in values]
+
+
+def stamp_seconds(stamp):
+    """Return a builtin_interfaces/Time (a header stamp) in seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def joint_state(names, positions, velocities, stamp):

@@ -40,8 +40,10 @@ import numpy as np
 
 from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core import preview, safety
+from snake_path_follower.core.follower import INTERPOLATIONS
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: F401
-from snake_path_follower.robot_description import planning_problems
+from snake_path_follower.robot_description import (
+    body_length, ConfigError, feed_travel, planning_problems)
 
 IDLE = 'idle'
 FOLLOWING = 'following'
@@ -53,7 +55,6 @@ ERROR = 'error'
 # States in which the body moves from one step to the next.
 MOVING = (FOLLOWING, RETRACTING)
 
-INTERPOLATIONS = ('triangle', 'proportional')
 INFEASIBLE_PATH = ('follow', 'reject')
 # Below this feed (m) the body counts as retracted (a reset then commands no jump).
 RETRACTED_FEED = 1e-6
@@ -62,10 +63,6 @@ RETRACTED_FEED = 1e-6
 DEFAULT_MAX_PATH_POSES = 100_000
 # Angles within this of the limit count as on the limit (rounding of the core's geometry).
 LIMIT_SLACK = 1e-9
-
-
-class ConfigError(ValueError):
-    """A planner configuration that cannot be used; the message says why."""
 
 
 @dataclass(frozen=True)
@@ -118,12 +115,13 @@ class PlannerConfig:
 
     @property
     def total_length(self):
-        return float(sum(self.link_lengths))
+        """Return the body length in m, by the robot description's rule."""
+        return body_length(self.link_lengths)
 
     @property
     def stroke(self):
         """Return the feed stroke in m (0 in the parameter means the total body length)."""
-        return self.feed_stroke if self.feed_stroke > 0.0 else self.total_length
+        return feed_travel(self.link_lengths, self.feed_stroke)
 
     def problems(self):
         """Every reason why this configuration cannot be used (empty when it can)."""
