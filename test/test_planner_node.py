@@ -2,6 +2,7 @@
 
 import math
 import time
+import types
 import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -17,7 +18,7 @@ from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, Targe
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names, stamp_seconds
 from snake_path_follower.nodes.planner import Planner
-from snake_path_follower.nodes.planner_session import PlannerConfig
+from snake_path_follower.nodes.planner_session import PlannerConfig, Stats
 from snake_path_follower.nodes.qos import VOLATILE_PATH
 from snake_path_follower.robot_description import DescriptionError
 from std_srvs.srv import Trigger
@@ -549,3 +550,36 @@ def test_the_forecast_on_diagnostics_and_markers_and_infeasible_paths_rejected(r
     status = strict.wait_rejected(1)
     assert 'not followable' in status['last_rejected_path']
     assert status['message'] == 'idle' and len(strict.joints) == 0
+
+
+class _Logged:
+    """A stand-in for the node's logger: keeps what was logged as an error."""
+
+    def __init__(self):
+        self.errors = []
+
+    def error(self, message, **_):
+        self.errors.append(message)
+
+
+def test_an_unexpected_failure_is_logged_with_its_traceback():
+    logger = _Logged()
+    node = types.SimpleNamespace(get_logger=lambda: logger)
+
+    def failing():
+        raise RuntimeError('not the path')
+
+    try:
+        failing()
+    except RuntimeError as error:
+        Planner._on_path_error(node, error)
+    assert logger.errors[0].startswith('path thread: RuntimeError: not the path\n')
+    assert 'Traceback' in logger.errors[0] and 'in failing' in logger.errors[0]
+    # A failed step: logged once, with the session's traceback.
+    stats = Stats(error='step failed: RuntimeError: x', error_traceback='Traceback ...',
+                  errors=1)
+    node = types.SimpleNamespace(get_logger=lambda: logger, _session=types.SimpleNamespace(
+        stats=stats), _blocks_logged=0, _errors_logged=(None, 0))
+    Planner._log_stops(node)
+    Planner._log_stops(node)
+    assert logger.errors[1:] == ['step failed: RuntimeError: x\nTraceback ...']

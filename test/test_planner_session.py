@@ -4,10 +4,11 @@ import math
 
 import numpy as np
 import pytest
+from snake_path_follower.core import safety
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.planner_session import (
-    bending_of, clamp_to_cone, ConfigError, DONE, FOLLOWING, IDLE, PAUSED, PlannerConfig,
-    PlannerSession, RETRACTING)
+    bending_of, clamp_to_cone, ConfigError, DONE, ERROR, FOLLOWING, IDLE, PAUSED,
+    PlannerConfig, PlannerSession, RETRACTING)
 
 
 def line(length, count=11):
@@ -123,3 +124,18 @@ def test_a_path_starting_near_the_entry_point_is_joined_there():
     np.testing.assert_allclose(session.status().path_points[0], [0.0, 0.0, 0.0])
     too_far = PlannerSession(PlannerConfig()).submit_path(line(0.2) + [0.0, 0.02, 0.0])
     assert not too_far.accepted and 'entry point' in too_far.reason
+
+
+def test_a_failed_step_stops_with_its_reason_and_traceback(monkeypatch):
+    session = PlannerSession(PlannerConfig())
+    assert session.submit_path(line(0.2)).accepted
+
+    def broken(*args):
+        raise RuntimeError('the core broke')
+
+    monkeypatch.setattr(safety, 'evaluate_step', broken)
+    assert session.step() is None and session.state == ERROR
+    stats = session.status().stats
+    assert stats.error == 'step failed: RuntimeError: the core broke' and stats.errors == 1
+    assert 'Traceback' in stats.error_traceback and 'in broken' in stats.error_traceback
+    assert session.step() is None and session.status().stats.errors == 1  # stays stopped

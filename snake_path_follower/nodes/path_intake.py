@@ -26,8 +26,9 @@ class PathIntake:
         """
         work(item): the work on one path (must not block forever).
 
-        on_error(error): called with an exception `work` raised. The thread goes on with the
-        next path, so a bad path never stops the node.
+        on_error(error): called with an exception `work` raised (its `__traceback__` says
+        where, for the log). The thread goes on with the next path, so a bad path never stops
+        the node.
         """
         self._work = work
         self._on_error = on_error

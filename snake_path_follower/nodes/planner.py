@@ -37,6 +37,7 @@ follows the path by about one step's compute time.
 import functools
 import math
 import time
+import traceback
 
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -177,6 +178,7 @@ class Planner(Node):
         self._marker_path = (None, [])  # the path's points and their marker points
         self._diagnostics_sent = -math.inf
         self._blocks_logged = 0
+        self._errors_logged = (None, 0)  # (the session's Stats, its failed steps) logged
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
         config = self._session.config
@@ -250,12 +252,18 @@ class Planner(Node):
             result = self._session.submit_path(points, emit=emit_first,
                                                newer_waiting=self._intake.newer_waiting)
         except Exception as error:  # noqa: B902 - a bad path must never stop the node
+            # Not the path's fault (submit_path says why a path is refused): a bug, so the
+            # traceback goes to the log (throttled, as paths may come at 10 Hz); diagnostics
+            # keep the one-line reason.
+            self.get_logger().error(f'path not usable, unexpected failure:\n{_traceback(error)}',
+                                    throttle_duration_sec=LOG_THROTTLE)
             result = self._session.reject(f'path not usable: {type(error).__name__}: {error}')
         self._robot.write_journal()
         self._report_path(result, len(points))
 
     def _on_path_error(self, error):
-        self.get_logger().error(f'path thread: {type(error).__name__}: {error}')
+        self.get_logger().error(f'path thread: {type(error).__name__}: {error}\n'
+                                f'{_traceback(error)}')
 
     def _report_path(self, result, poses):
         if result.accepted:
@@ -270,7 +278,7 @@ class Planner(Node):
         else:
             self.get_logger().warning(f'path rejected: {result.reason}',
                                       throttle_duration_sec=LOG_THROTTLE)
-        self._log_block()
+        self._log_stops()
         self._publish_diagnostics()
 
     def destroy_node(self):
@@ -281,21 +289,25 @@ class Planner(Node):
         state = self._session.state
         command = self._session.step(emit=self._publish_command)
         if self._session.state != state:
-            self._log_block()
+            self._log_stops()
         self._robot.write_journal()  # after the command: off its way, the step still known
         if command is not None and (
                 self._session.state != state
                 or time.monotonic() - self._diagnostics_sent >= STEP_REPORT_PERIOD):
             self._publish_diagnostics()
 
-    def _log_block(self):
-        """Log each stop at a step that was not safe to take once, as an ERROR."""
+    def _log_stops(self):
+        """Log each stop at a step that was not safe to take, and each failed step, once."""
         stats = self._session.stats
         if stats.blocks > self._blocks_logged:
             self._blocks_logged = stats.blocks
             block = stats.block
             if block is not None:
                 self.get_logger().error(block.message)
+        logged_stats, logged = self._errors_logged
+        if stats.errors and (stats is not logged_stats or stats.errors > logged):
+            self._errors_logged = (stats, stats.errors)
+            self.get_logger().error(f'{stats.error}\n{stats.error_traceback}')
 
     def _publish_command(self, command):
         stamp = self.get_clock().now().to_msg()
@@ -439,6 +451,11 @@ def _degrees(limits):
     values = sorted({round(math.degrees(v), 2) for v in limits})
     return f'{values[0]:.2f}' if len(values) == 1 else '[' + ', '.join(
         f'{math.degrees(v):.2f}' for v in limits) + ']'
+
+
+def _traceback(error):
+    """Return the traceback of an exception caught elsewhere, as the interpreter prints it."""
+    return ''.join(traceback.format_exception(type(error), error, error.__traceback__))
 
 
 def _forecast_points(status):

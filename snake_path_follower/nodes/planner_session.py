@@ -18,7 +18,8 @@ States:
                 the corridor (core/safety.py): holding the last safe arrangement (commands
                 keep coming, velocity 0); `block` says where and why. Retract, or send a
                 path that can be joined at the tip.
-    error       a step failed unexpectedly; nothing is commanded (retract or reset)
+    error       a step failed unexpectedly; nothing is commanded (retract or reset);
+                `stats.error` says what failed, `stats.error_traceback` where
 
 Interlock (`interlock(reason)`, set by the planner node from `supervision.RobotWatch`): while
 the robot is not known to be there and agreeing, nothing is commanded at all; a motion pauses
@@ -34,6 +35,7 @@ from dataclasses import dataclass, field, fields, replace
 import math
 import threading
 import time
+import traceback
 from typing import Optional
 
 import numpy as np
@@ -305,6 +307,8 @@ class Stats:
     last_rejected_at: float = field(default=-math.inf)
     last_accepted_at: float = field(default=-math.inf)
     error: str = ''
+    error_traceback: str = ''  # of the last failed step, for the log (error: for diagnostics)
+    errors: int = 0  # failed steps
     blocks: int = 0
     block: Block = None
 
@@ -614,6 +618,8 @@ class PlannerSession:
         except Exception as error:  # noqa: B902 - any failure stops the motion, not the node
             self._state = ERROR
             self.stats.error = f'step failed: {type(error).__name__}: {error}'
+            self.stats.error_traceback = traceback.format_exc()
+            self.stats.errors += 1
             self._version += 1
             return None
         if violation is not None:
