@@ -23,13 +23,12 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from sensor_msgs.msg import JointState
 from snake_path_follower import supervision
 from snake_path_follower.journal import default_path, Journal, JournalError
-from snake_path_follower.nodes.planner_session import IDLE
+from snake_path_follower.nodes.planner_session import IDLE, MOVING
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION, TOPIC
 from snake_path_follower.supervision import Pose, RobotWatch
 from std_msgs.msg import String
 
 CHECK_PERIOD = 0.1  # s between judgements besides every joint_states
-MOVING = ('following', 'retracting')
 
 
 def _range(low, high):
