@@ -45,9 +45,10 @@ from dataclasses import dataclass, fields
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from snake_path_follower.core.joint_search import (
-    JointSearch, NoPointAtLength, vertex_beyond)
+    JointSearch, NoPointAtLength, Point, vertex_beyond)
 from snake_path_follower.core.kinematics import chain_angles
 from snake_path_follower.core.model import SnakeModel
 from snake_path_follower.core.path import PathError, TargetPath
@@ -152,7 +153,8 @@ def _deferred_arrangement(measure, hints, **values):
     return arrangement
 
 
-def reposition_pair(walker, a0, k0, a1, hint_k, l1, l2, cos_phi, sin_phi):
+def reposition_pair(walker: JointSearch, a0: Point, k0: int, a1: Point, hint_k: int, l1: float,
+                    l2: float, cos_phi: float, sin_phi: float) -> tuple[Point, Point, int]:
     """
     Return (a1', a2', k2): joints a_n, a_(n+1) moved so joint n bends by exactly Phi.
 
@@ -183,7 +185,7 @@ def reposition_pair(walker, a0, k0, a1, hint_k, l1, l2, cos_phi, sin_phi):
     return apex, (bx, by, bz), k2
 
 
-def clamp_first(a1, a2, length, cos_phi, sin_phi):
+def clamp_first(a1: Point, a2: Point, length: float, cos_phi: float, sin_phi: float) -> Point:
     """Return a2 turned onto the cone of half-angle Phi about +x at a1 (joint 1's limit)."""
     dy, dz = a2[1] - a1[1], a2[2] - a1[2]
     side = math.hypot(dy, dz)
@@ -245,10 +247,12 @@ class PathFollower:
             'end of path' only with the tip within tip_tolerance of the path's end).
     """
 
-    def __init__(self, model, path, *, interpolation='triangle', use_joint_limits=True,
-                 tolerance=math.radians(0.01), max_iterations=DEFAULT_MAX_ITERATIONS,
-                 reference=None, tip_tolerance=DEFAULT_TIP_TOLERANCE,
-                 body_tolerance=DEFAULT_BODY_TOLERANCE):
+    def __init__(self, model: SnakeModel, path: TargetPath, *, interpolation: str = 'triangle',
+                 use_joint_limits: bool = True, tolerance: float = math.radians(0.01),
+                 max_iterations: int = DEFAULT_MAX_ITERATIONS,
+                 reference: TargetPath | None = None,
+                 tip_tolerance: float = DEFAULT_TIP_TOLERANCE,
+                 body_tolerance: float = DEFAULT_BODY_TOLERANCE) -> None:
         """Set up the working path and put the straight body at the start."""
         if not isinstance(model, SnakeModel):
             raise TypeError('model must be a SnakeModel')
@@ -328,7 +332,7 @@ class PathFollower:
         self._reference_work = TargetPath(np.vstack([ref_axis, self.reference.points]))
         self._reference_offset = total + 1.0
 
-    def copy(self):
+    def copy(self) -> 'PathFollower':
         """
         Return an independent follower in the same state, in O(1).
 
@@ -342,7 +346,7 @@ class PathFollower:
         twin._walker = self._walker.copy()
         return twin
 
-    def reset(self):
+    def reset(self) -> None:
         """Put the straight body back at the start (base displacement 0)."""
         n = len(self._lengths)
         arcs = [self._origin_arc - self.model.total_length + sum(self._lengths[:i])
@@ -353,7 +357,7 @@ class PathFollower:
         self.stop_reason = ''
         self.arrangement = self._arrangement(self._state)
 
-    def replace_path(self, path):
+    def replace_path(self, path: TargetPath) -> None:
         """
         Follow `path` from now on; it must contain the traversed part (TargetPath.splice).
 
@@ -385,7 +389,7 @@ class PathFollower:
 
     # ------------------------------------------------------------------ stepping
 
-    def step(self, feed_increment):
+    def step(self, feed_increment: float) -> Arrangement:
         """
         Advance the base by `feed_increment` (m; negative retracts) and return the result.
 
@@ -424,7 +428,7 @@ class PathFollower:
         self.arrangement = self._arrangement(solution)
         return self.arrangement
 
-    def stepped(self, feed_increment):
+    def stepped(self, feed_increment: float) -> tuple[Arrangement, 'PathFollower']:
         """
         Return (arrangement, follower): one step computed on a copy; this one does not move.
 
@@ -434,7 +438,7 @@ class PathFollower:
         trial = self.copy()
         return trial.step(feed_increment), trial
 
-    def deviation(self, points):
+    def deviation(self, points: npt.ArrayLike) -> tuple[float, float]:
         """
         Return the (tip, body) distances (m) of joint points ((n+1) x 3) from the reference.
 
@@ -447,7 +451,7 @@ class PathFollower:
         hints = (state.arcs, state.tip_arc, self._origin_arc, self._reference_offset)
         return self._measure(np.asarray(points, dtype=float), hints)
 
-    def unlimited_bending(self, base_displacement):
+    def unlimited_bending(self, base_displacement: float) -> np.ndarray | None:
         """
         Return the bending (n,) rad the plain method needs with the base at that displacement.
 
@@ -460,7 +464,7 @@ class PathFollower:
         arrangement = fork.arrangement_at(base_displacement)
         return np.asarray(arrangement.bending) if arrangement.limits_met else None
 
-    def arrangement_at(self, base_displacement):
+    def arrangement_at(self, base_displacement: float) -> Arrangement:
         """
         Return the arrangement for the base at `base_displacement` without moving there.
 

@@ -35,7 +35,8 @@ def _polyline(corners, spacing):
     return TargetPath(np.vstack(pieces))
 
 
-def u_turn(radius=0.01, lead=0.3, back=0.3, spacing=SPACING):
+def u_turn(radius: float = 0.01, lead: float = 0.3, back: float = 0.3,
+           spacing: float = SPACING) -> TargetPath:
     """Return `lead` m along +x, a half circle of `radius` (turning +y), `back` m along -x."""
     count = max(8, int(math.ceil(math.pi * radius / spacing)))
     angle = np.linspace(0.0, math.pi, count + 1)[1:]
@@ -47,7 +48,8 @@ def u_turn(radius=0.01, lead=0.3, back=0.3, spacing=SPACING):
     return TargetPath(np.vstack([straight, turn, home]))
 
 
-def zig_zag(side=0.02, lead=0.2, corners=30, spacing=SPACING):
+def zig_zag(side: float = 0.02, lead: float = 0.2, corners: int = 30,
+            spacing: float = SPACING) -> TargetPath:
     """Return a lead-in of `lead` m along +x, then `corners` sides of `side` m at 90 deg in 3D."""
     cycle = ([0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0],
              [0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0])
@@ -57,22 +59,23 @@ def zig_zag(side=0.02, lead=0.2, corners=30, spacing=SPACING):
     return _polyline(points, spacing)
 
 
-def reversing(out=0.4, back=0.3, spacing=SPACING):
+def reversing(out: float = 0.4, back: float = 0.3, spacing: float = SPACING) -> TargetPath:
     """Return `out` m along +x, then `back` m straight back along itself."""
     return _polyline([[0.0, 0.0, 0.0], [out, 0.0, 0.0], [out - back, 0.0, 0.0]], spacing)
 
 
-def heading_back(length=0.4, spacing=SPACING):
+def heading_back(length: float = 0.4, spacing: float = SPACING) -> TargetPath:
     """Return a path that leaves the entry point along -x (where the body is)."""
     return _polyline([[0.0, 0.0, 0.0], [-length, 0.0, 0.0]], spacing)
 
 
-def conic_helix_t0(spacing=SPACING):
+def conic_helix_t0(spacing: float = SPACING) -> TargetPath:
     """Return the conic helix of eq 20 entered at t = 0 (scenarios.conic_helix(t_start=0))."""
     return scenarios.conic_helix(spacing=spacing, t_start=0.0)
 
 
-def random_curvy(seed, max_curvature=40.0, length=0.9, spacing=SPACING):
+def random_curvy(seed: int, max_curvature: float = 40.0, length: float = 0.9,
+                 spacing: float = SPACING) -> TargetPath:
     """
     Return a smooth random 3D curve from the origin heading +x, curvature up to the bound.
 

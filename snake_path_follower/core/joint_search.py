@@ -18,7 +18,10 @@ checks that on random paths with random hints).
 from bisect import bisect_right
 import copy
 import math
+from typing import Sequence
 
+# A point (x, y, z), m, in the scalar arithmetic of the search.
+Point = tuple[float, float, float]
 # Most path arc length one link may span, in link lengths: a chord subtending 180 deg of a
 # circle spans pi/2 = 1.57 times its length of arc, one within any cone limit below 90 deg
 # at most 1.11 times.
@@ -29,7 +32,7 @@ _PREDICTIONS = 3
 _NEAR_VERTICES = 4
 
 
-def vertex_beyond(arc, s, k):
+def vertex_beyond(arc: Sequence[float], s: float, k: int) -> int:
     """
     Return the first vertex whose arc length (in the sorted list `arc`) exceeds `s`.
 
@@ -62,7 +65,8 @@ class JointSearch:
     is base vertex k - m + q.
     """
 
-    def __init__(self, vertices, arc, proportional, max_stride):
+    def __init__(self, vertices: Sequence[Point], arc: Sequence[float], proportional: bool,
+                 max_stride: float) -> None:
         self.vertices, self.arc = vertices, arc
         self.max_stride = max_stride
         self.last = len(vertices) - 1
@@ -70,27 +74,28 @@ class JointSearch:
         self.visits = 0
         self.use_base()
 
-    def copy(self):
+    def copy(self) -> 'JointSearch':
         """Return a search of the same path with a state of its own (the path is shared)."""
         return copy.copy(self)  # its attributes are replaced, never changed in place
 
-    def use_base(self):
+    def use_base(self) -> None:
         """Search the base working path."""
-        self.prefix = ()
+        self.prefix: Sequence[Point] = ()
         self.m = 0
         self.offset = 0
 
-    def use_prefix(self, points, q):
+    def use_prefix(self, points: Sequence[Point], q: int) -> None:
         """Search G_a: `points` (the current joint points), then base vertices from `q`."""
         self.prefix = points
         self.m = len(points)
         self.offset = self.m - q
 
-    def to_base(self, k):
+    def to_base(self, k: int) -> int | None:
         """Return the base index of view vertex `k` (None for a joint point of G_a)."""
         return k - self.offset if k >= self.m else None
 
-    def find_next_joint(self, a, length, own_k, hint_k):
+    def find_next_joint(self, a: Point, length: float, own_k: int, hint_k: int
+                        ) -> tuple[Point, int]:
         """
         Return (point, k): the first path point beyond `a` at distance `length`.
 
@@ -294,7 +299,8 @@ class JointSearch:
         return px, py, pz, pd2, qx, qy, qz, qd2, k
 
 
-def triangle_point(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2):
+def triangle_point(ax: float, ay: float, az: float, px: float, py: float, pz: float,
+                   qx: float, qy: float, qz: float, qd2: float, r2: float) -> Point:
     """
     Return the point of segment p-q at distance sqrt(r2) from a (eqs 1-4).
 
@@ -317,7 +323,9 @@ def triangle_point(ax, ay, az, px, py, pz, qx, qy, qz, qd2, r2):
     return (qx + t * ex, qy + t * ey, qz + t * ez)
 
 
-def proportional_point(ax, ay, az, px, py, pz, pd2, qx, qy, qz, qd2, length):
+def proportional_point(ax: float, ay: float, az: float, px: float, py: float, pz: float,
+                       pd2: float, qx: float, qy: float, qz: float, qd2: float,
+                       length: float) -> Point:
     """
     Return the joint point on p-q by proportional approximation (eqs 5-11).
 

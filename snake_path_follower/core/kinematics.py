@@ -16,12 +16,14 @@ Axis convention (REP 103, shared by the planner, the cable model and the encoder
     arccos(cos(pitch_i) * cos(yaw_i)); the cone joint limit bounds it.
 """
 
+from collections.abc import Sequence
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 
-def joint_rotation(pitch, yaw):
+def joint_rotation(pitch: float, yaw: float) -> np.ndarray:
     """Rotation matrix Rz(yaw) @ Ry(pitch) of one universal joint (3 x 3)."""
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -41,7 +43,8 @@ def _as_chain_points(points):
     return array
 
 
-def forward_kinematics(base_displacement, pitch, yaw, link_lengths):
+def forward_kinematics(base_displacement: float, pitch: npt.ArrayLike, yaw: npt.ArrayLike,
+                       link_lengths: npt.ArrayLike) -> np.ndarray:
     """
     Return the joint points a_1..a_(n+1) ((n+1) x 3, m) of an arrangement.
 
@@ -65,7 +68,8 @@ def forward_kinematics(base_displacement, pitch, yaw, link_lengths):
     return points
 
 
-def chain_angles(points):
+def chain_angles(points: Sequence[Sequence[float]]
+                 ) -> tuple[list[float], list[float], list[float]]:
     """
     Return (pitch, yaw, bending) lists of floats for joint points given as 3-tuples.
 
@@ -112,7 +116,7 @@ def chain_angles(points):
     return pitch, yaw, bending
 
 
-def inverse_kinematics(points):
+def inverse_kinematics(points: npt.ArrayLike) -> tuple[float, np.ndarray, np.ndarray]:
     """
     Return (base_displacement, pitch (n,), yaw (n,)) of joint points ((n+1) x 3, m).
 
@@ -130,7 +134,7 @@ def inverse_kinematics(points):
     return float(array[0, 0] + lengths.sum()), np.array(pitch), np.array(yaw)
 
 
-def bending_angles(points):
+def bending_angles(points: npt.ArrayLike) -> np.ndarray:
     """
     Return the bending angle of every joint (n,), rad, of joint points ((n+1) x 3).
 
@@ -145,12 +149,13 @@ def bending_angles(points):
     return np.arctan2(cross, dot)
 
 
-def bending_of(pitch, yaw):
+def bending_of(pitch: npt.ArrayLike, yaw: npt.ArrayLike) -> np.ndarray:
     """Return the bending angle arccos(cos(pitch) cos(yaw)) of universal joints (rad)."""
     return np.arccos(np.clip(np.cos(pitch) * np.cos(yaw), -1.0, 1.0))
 
 
-def clamp_to_cone(pitch, yaw, limits):
+def clamp_to_cone(pitch: npt.ArrayLike, yaw: npt.ArrayLike, limits: npt.ArrayLike
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Scale each joint's (pitch, yaw) towards zero until its bending is within its cone limit.
 
@@ -178,7 +183,7 @@ def clamp_to_cone(pitch, yaw, limits):
 FEED_JOINT = 'feed'
 
 
-def joint_names(n_sections):
+def joint_names(n_sections: int) -> list[str]:
     """
     Return the names of the 2 n joint axes in command order: joint_1_pitch, joint_1_yaw, ...
 

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 
 class SnakeModel:
@@ -20,7 +21,8 @@ class SnakeModel:
     with its tip at the entry point (the origin).
     """
 
-    def __init__(self, link_lengths, joint_limits, feed_stroke=None):
+    def __init__(self, link_lengths: npt.ArrayLike, joint_limits: npt.ArrayLike,
+                 feed_stroke: float | None = None) -> None:
         """Validate and store the section lengths, joint limits and feed stroke."""
         lengths = np.array(link_lengths, dtype=float).reshape(-1)
         if lengths.size < 1:
@@ -51,40 +53,41 @@ class SnakeModel:
         self._stroke = stroke
 
     @classmethod
-    def uniform(cls, n_sections, link_length, joint_limit, feed_stroke=None):
+    def uniform(cls, n_sections: int, link_length: float, joint_limit: float,
+                feed_stroke: float | None = None) -> 'SnakeModel':
         """Return a model of `n_sections` equal sections with one joint limit."""
         return cls(np.full(int(n_sections), float(link_length)), joint_limit, feed_stroke)
 
     @property
-    def link_lengths(self):
+    def link_lengths(self) -> np.ndarray:
         """Return the section lengths (n,), m (read-only)."""
         return self._lengths
 
     @property
-    def joint_limits(self):
+    def joint_limits(self) -> np.ndarray:
         """Return the cone joint limit of every joint (n,), rad (read-only)."""
         return self._limits
 
     @property
-    def n_sections(self):
+    def n_sections(self) -> int:
         """Return the number of sections (= joints)."""
         return int(self._lengths.size)
 
     @property
-    def total_length(self):
+    def total_length(self) -> float:
         """Return the total body length, m."""
         return self._total
 
     @property
-    def feed_stroke(self):
+    def feed_stroke(self) -> float:
         """Return the travel of the base along the feed axis, m."""
         return self._stroke
 
-    def base_point(self, base_displacement):
+    def base_point(self, base_displacement: float) -> np.ndarray:
         """Return the first joint point a_1 for the base at `base_displacement` (m)."""
         return np.array([float(base_displacement) - self._total, 0.0, 0.0])
 
-    def straight_points(self, base_displacement):
+    def straight_points(self, base_displacement: float) -> np.ndarray:
         """Return the joint points ((n+1) x 3) of the straight body on the feed axis."""
         x = float(base_displacement) - self._total + np.concatenate(
             [[0.0], np.cumsum(self._lengths)])

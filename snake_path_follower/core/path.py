@@ -9,6 +9,7 @@ whose cost does not depend on the number of points; the global forms are for one
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from snake_path_follower.core.joint_search import triangle_point
 
@@ -52,7 +53,8 @@ def _drop_repeats(points):
     return np.array(kept)
 
 
-def segment_distances(query, starts, directions, lengths):
+def segment_distances(query: np.ndarray, starts: np.ndarray, directions: np.ndarray,
+                      lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance of each query point to its own segment (all arrays row-aligned)."""
     relative = query - starts
     along = np.clip(np.einsum('ij,ij->i', relative, directions), 0.0, lengths)
@@ -67,7 +69,7 @@ class TargetPath:
     fewer than two distinct points.
     """
 
-    def __init__(self, points):
+    def __init__(self, points: npt.ArrayLike) -> None:
         """Validate `points` (N x 3, m) and precompute the arc lengths."""
         array = _drop_repeats(_as_points(points))
         if len(array) < 2:
@@ -86,27 +88,27 @@ class TargetPath:
     # ------------------------------------------------------------------ properties
 
     @property
-    def points(self):
+    def points(self) -> np.ndarray:
         """Return the path's points, N x 3 in m (read-only)."""
         return self._points
 
     @property
-    def arc_lengths(self):
+    def arc_lengths(self) -> np.ndarray:
         """Return the arc length of every point from the first (N,), m."""
         return self._arc
 
     @property
-    def length(self):
+    def length(self) -> float:
         """Return the total arc length, m."""
         return float(self._arc[-1])
 
     @property
-    def segment_lengths(self):
+    def segment_lengths(self) -> np.ndarray:
         """Return the length of every segment (N - 1,), m."""
         return self._segment_lengths
 
     @property
-    def directions(self):
+    def directions(self) -> np.ndarray:
         """Return the unit direction of every segment (N - 1, 3)."""
         return self._directions
 
@@ -120,14 +122,14 @@ class TargetPath:
 
     # ------------------------------------------------------------------ geometry
 
-    def point_at(self, arc_length):
+    def point_at(self, arc_length: float) -> np.ndarray:
         """Return the point at `arc_length` (m) along the path, clipped to its ends."""
         s = min(max(float(arc_length), 0.0), self.length)
         k = int(np.searchsorted(self._arc, s, side='right')) - 1
         k = min(max(k, 0), len(self._segment_lengths) - 1)
         return self._points[k] + (s - self._arc[k]) * self._directions[k]
 
-    def resample(self, interval):
+    def resample(self, interval: float) -> 'TargetPath':
         """
         Return a path through points at equal chord `interval` (m) along this one.
 
@@ -177,7 +179,8 @@ class TargetPath:
         return segment_distances(np.broadcast_to(point, (count, 3)), self._points[:-1],
                                  self._directions, self._segment_lengths)
 
-    def nearest(self, point, hint=None, window=None):
+    def nearest(self, point: npt.ArrayLike, hint: float | None = None,
+                window: float | None = None) -> tuple[float, float]:
         """
         Return (arc_length, distance) of the path point nearest to `point`.
 
@@ -197,7 +200,7 @@ class TargetPath:
         k = int(np.argmin(distances))
         return float(self._arc[lo + k] + along[k]), float(distances[k])
 
-    def segment_window(self, start_arc, end_arc):
+    def segment_window(self, start_arc: float, end_arc: float) -> tuple[int, int]:
         """Return the segment index range [lo, hi) that covers arc lengths start..end (m)."""
         count = len(self._segment_lengths)
         lo = int(np.searchsorted(self._arc, start_arc, side='right')) - 1
@@ -206,11 +209,12 @@ class TargetPath:
         hi = min(max(hi, lo + 1), count)
         return lo, hi
 
-    def distance_to(self, point):
+    def distance_to(self, point: npt.ArrayLike) -> float:
         """Return the distance (m) of `point` from the path (every segment searched)."""
         return self.nearest(point)[1]
 
-    def distances_near(self, query, hints, iterations=4):
+    def distances_near(self, query: npt.ArrayLike, hints: npt.ArrayLike, iterations: int = 4
+                       ) -> tuple[np.ndarray, np.ndarray]:
         """
         Return (distances, arc_lengths) of many points, each searched near its hint.
 
@@ -239,7 +243,8 @@ class TargetPath:
             best_arc = np.where(better, arc[j] + along, best_arc)
         return best, best_arc
 
-    def splice(self, new_path, at_arc_length, tolerance):
+    def splice(self, new_path: 'TargetPath', at_arc_length: float, tolerance: float
+               ) -> 'TargetPath':
         """
         Return this path up to `at_arc_length`, then `new_path` from its nearest point.
 

@@ -12,10 +12,15 @@ thread (nodes/path_intake.py), never in the step timer.
 
 from dataclasses import dataclass
 import math
+from typing import Callable, TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from snake_path_follower.core import safety
+
+if TYPE_CHECKING:  # the follower imports nothing of this module: no cycle at run time
+    from snake_path_follower.core.follower import PathFollower
 
 CANCELLED = 'cancelled'  # the stop_reason of a dry run stopped by its caller
 
@@ -31,11 +36,11 @@ class Forecast:
     tip_deviation_max: float    # m, over those steps
     body_deviation_max: float   # m
     stop_reason: str            # 'end of path', 'feed stroke', 'blocked: <bound>', 'cancelled'
-    violation: safety.Violation = None   # the first step not taken (None: followable)
+    violation: safety.Violation | None = None  # the first step not taken (None: followable)
     blocked_at: float = math.nan         # tip arc length (m) that step would go to
-    blocked_point: tuple = None          # the path point there (x, y, z), m
+    blocked_point: tuple | None = None     # the path point there (x, y, z), m
 
-    def describe(self):
+    def describe(self) -> str:
         """Return the forecast in one line."""
         if self.stop_reason == CANCELLED:
             return 'preview cancelled (a newer path arrived)'
@@ -49,8 +54,10 @@ class Forecast:
                 f'{self.violation.describe()}')
 
 
-def preview(follower, limits, joint_limit, previous, feed_step, *, max_steps=None,
-            cancelled=None, start_arc=None):
+def preview(follower: 'PathFollower', limits: safety.SafetyLimits, joint_limit: np.ndarray,
+            previous: safety.Body, feed_step: float, *, max_steps: int | None = None,
+            cancelled: Callable[[], bool] | None = None,
+            start_arc: float | None = None) -> Forecast:
     """
     Return the Forecast of following `follower`'s path from its state on, forward.
 
@@ -89,6 +96,6 @@ def preview(follower, limits, joint_limit, previous, feed_step, *, max_steps=Non
     return Forecast(current.done, tip_arc, path_length, steps, tip_max, body_max, reason)
 
 
-def body_of(pitch, yaw, points):
+def body_of(pitch: npt.ArrayLike, yaw: npt.ArrayLike, points: npt.ArrayLike) -> safety.Body:
     """Return the safety.Body of a commanded arrangement (copies of the arrays)."""
     return safety.Body(np.array(pitch), np.array(yaw), np.array(points))

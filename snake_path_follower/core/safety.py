@@ -21,10 +21,15 @@ numpy only, no ROS: the planner session uses it per step, the tests use it as th
 
 from dataclasses import dataclass
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone, forward_kinematics
+
+if TYPE_CHECKING:  # the follower is passed in, never imported here at run time
+    from snake_path_follower.core.follower import Arrangement, PathFollower
 
 # Bending angles within this of the limit count as on it (rounding of the geometry), rad.
 LIMIT_SLACK = 1e-9
@@ -59,8 +64,9 @@ class SafetyLimits:
     step_period: float = math.nan
 
     @classmethod
-    def from_speeds(cls, joint_limits, *, max_joint_speed, max_body_point_speed, step_period,
-                    max_tip_deviation, max_body_deviation):
+    def from_speeds(cls, joint_limits: npt.ArrayLike, *, max_joint_speed: float,
+                    max_body_point_speed: float, step_period: float,
+                    max_tip_deviation: float, max_body_deviation: float) -> 'SafetyLimits':
         """Return the limits of a step of `step_period` s at the given speeds (rad/s, m/s)."""
         return cls(tuple(float(v) for v in np.reshape(joint_limits, -1)),
                    float(max_joint_speed) * float(step_period),
@@ -91,7 +97,7 @@ class Violation:
     unit: str         # 'rad' or 'm'
     what: str         # the need in words, e.g. 'yaw of joint 3 by 0.5236 rad in one step'
 
-    def describe(self):
+    def describe(self) -> str:
         """Return the violation in one line a user can act on."""
         return f'the next step would {self.what}, beyond {self.bound} ({self._limit_text()})'
 
@@ -103,7 +109,7 @@ class Violation:
         return f'{self.limit:.4g} {self.unit} per step'
 
 
-def check_step(limits, previous, candidate):
+def check_step(limits: SafetyLimits, previous: Body, candidate: Body) -> Violation | None:
     """
     Return the first Violation of the step `previous` -> `candidate` (Body), or None.
 
@@ -143,7 +149,8 @@ def check_step(limits, previous, candidate):
     return None
 
 
-def commanded_body(arrangement, follower, joint_limit, link_lengths):
+def commanded_body(arrangement: 'Arrangement', follower: 'PathFollower',
+                   joint_limit: npt.ArrayLike, link_lengths: npt.ArrayLike) -> Body:
     """
     Return the Body a step would command: the arrangement after the cone clamp.
 
@@ -160,7 +167,9 @@ def commanded_body(arrangement, follower, joint_limit, link_lengths):
     return Body(pitch, yaw, points, tip, body)
 
 
-def evaluate_step(follower, increment, limits, previous, joint_limit):
+def evaluate_step(follower: 'PathFollower', increment: float, limits: SafetyLimits,
+                  previous: Body, joint_limit: npt.ArrayLike
+                  ) -> tuple['Arrangement', 'PathFollower', Body, Violation | None]:
     """
     Return (arrangement, stepped follower, Body as commanded, Violation or None) of one step.
 

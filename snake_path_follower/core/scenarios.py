@@ -29,7 +29,7 @@ S_BEND_RADIUS = 0.3
 CONIC_HELIX_T_START = 2.6
 
 
-def s_bend(spacing=IDEAL_SPACING, radius=S_BEND_RADIUS):
+def s_bend(spacing: float = IDEAL_SPACING, radius: float = S_BEND_RADIUS) -> TargetPath:
     """
     Return the paper's S-bend: two opposite 90-degree arcs of `radius` in the xy plane.
 
@@ -82,7 +82,8 @@ def _place(curve, length, spacing, t_start=0.0, t_max=40.0, samples=200001):
     return TargetPath(dense @ _rotation_onto_x(tangent).T)
 
 
-def conic_helix(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH, t_start=CONIC_HELIX_T_START):
+def conic_helix(spacing: float = IDEAL_SPACING, length: float = DEFAULT_LENGTH,
+                t_start: float = CONIC_HELIX_T_START) -> TargetPath:
     """
     Return the conic helix of eq 20 (mm): x = 60t sin(pi t/15), y = 24t, z = 60t cos.
 
@@ -97,14 +98,15 @@ def conic_helix(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH, t_start=CONIC_HELI
     return _place(curve, length, spacing, t_start=t_start)
 
 
-def sinusoid(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH):
+def sinusoid(spacing: float = IDEAL_SPACING, length: float = DEFAULT_LENGTH) -> TargetPath:
     """Return the sinusoid of eq 21 (mm): x = 0, y = 30t, z = 95 sin(pi t/15)."""
     def curve(t):
         return np.column_stack([np.zeros_like(t), 30.0 * t, 95.0 * np.sin(math.pi * t / 15.0)])
     return _place(curve, length, spacing)
 
 
-def second_helix(spacing=IDEAL_SPACING, length=DEFAULT_LENGTH):
+def second_helix(spacing: float = IDEAL_SPACING, length: float = DEFAULT_LENGTH
+                 ) -> TargetPath:
     """Return the helix of eq 22 (mm): x = 90t sin(pi t/20), y = 24t, z = 90t cos(pi t/20)."""
     def curve(t):
         return np.column_stack([90.0 * t * np.sin(math.pi * t / 20.0), 24.0 * t,

@@ -17,12 +17,14 @@ on polls `newer_waiting()` and stops early.
 """
 
 import threading
+from typing import Any, Callable
 
 
 class PathIntake:
     """One worker thread that calls `work(item)` for the newest item offered."""
 
-    def __init__(self, work, on_error, name='path_intake'):
+    def __init__(self, work: Callable[[Any], None], on_error: Callable[[Exception], None],
+                 name: str = 'path_intake') -> None:
         """
         work(item): the work on one path (must not block forever).
 
@@ -39,7 +41,7 @@ class PathIntake:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def offer(self, item):
+    def offer(self, item: Any) -> bool:
         """Queue `item`; return True if it replaced a waiting item (that one is dropped)."""
         with self._condition:
             replaced = self._pending is not None
@@ -47,16 +49,16 @@ class PathIntake:
             self._condition.notify()
         return replaced
 
-    def newer_waiting(self):
+    def newer_waiting(self) -> bool:
         """Return True while an item waits: the one in work is already out of date."""
         return self._pending is not None
 
-    def idle(self):
+    def idle(self) -> bool:
         """Return True when nothing waits and nothing is being worked on."""
         with self._condition:
             return self._pending is None and not self._busy
 
-    def stop(self, timeout=2.0):
+    def stop(self, timeout: float = 2.0) -> None:
         """End the thread after the item in work (a waiting one is dropped)."""
         with self._condition:
             self._stopped = True

@@ -38,6 +38,7 @@ import functools
 import math
 import time
 import traceback
+from typing import Any
 
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -140,7 +141,7 @@ class Planner(Node):
 
     EXECUTOR_THREADS = 1  # every callback is short (see the module's docstring)
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('planner', **kwargs)
         # The robot: the same `robot.*` parameters, by the same rules, as the bridge's.
         self._description = declare_robot_description(self)
@@ -175,7 +176,8 @@ class Planner(Node):
         # Last of __init__'s subscriptions: the interlock is on before anything can move.
         self._robot = RobotLink(self, self._session, self._description)
         self._marker_version = None
-        self._marker_path = (None, [])  # the path's points and their marker points
+        # The path's points and their marker points.
+        self._marker_path: tuple[np.ndarray | None, list[Point]] = (None, [])
         self._diagnostics_sent = -math.inf
         self._blocks_logged = 0
         self._errors_logged = (None, 0)  # (the session's Stats, its failed steps) logged
@@ -188,7 +190,7 @@ class Planner(Node):
             f'every {config.step_period:.3f} s, paths in {config.frame_id!r}')
 
     @property
-    def session(self):
+    def session(self) -> PlannerSession:
         return self._session
 
     # ---------------------------------------------------------------- parameters
@@ -281,7 +283,7 @@ class Planner(Node):
         self._log_stops()
         self._publish_diagnostics()
 
-    def destroy_node(self):
+    def destroy_node(self) -> None:
         self._intake.stop()
         return super().destroy_node()
 
@@ -479,7 +481,7 @@ def _names(n_sections):
     return tuple(joint_names(n_sections))
 
 
-def main(args=None):
+def main(args: list[str] | None = None) -> int:
     return run_node(Planner, 'planner', args, start_errors={
         (ConfigError, DescriptionError, *PARAMETER_ERRORS): 'invalid parameters'})
 

@@ -17,14 +17,17 @@ journal and, once the robot reports a pose that matches it, comes up paused at t
 import math
 import threading
 import time
+from typing import Any, Callable
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower import supervision
 from snake_path_follower.journal import default_path, Journal, JournalError
-from snake_path_follower.nodes.planner_session import IDLE, MOVING
+from snake_path_follower.nodes.planner_session import IDLE, MOVING, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION, TOPIC
+from snake_path_follower.robot_description import RobotDescription
 from snake_path_follower.supervision import Pose, RobotWatch
 from std_msgs.msg import String
 
@@ -58,7 +61,8 @@ PARAMETERS = {
 class RobotLink:
     """Watches the robot for the planner node and keeps its journal."""
 
-    def __init__(self, node, session, description, clock=time.monotonic):
+    def __init__(self, node: Node, session: PlannerSession, description: RobotDescription,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         """Declare the parameters and, with require_robot, subscribe and read the journal."""
         self._node = node
         self._session = session
@@ -76,7 +80,7 @@ class RobotLink:
         self.journal_note = ''  # what became of the journal found at start (kept for reports)
         self._pending = None  # a journal record waiting for the robot's pose
         self._deferred = None  # (path message, handler) that came while one was pending
-        self._written_version = None
+        self._written_version: int | None = None
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
         self._rewind_tried = None
@@ -116,7 +120,7 @@ class RobotLink:
                                'waiting for the robot to compare')
         self._node.get_logger().info(f'journal {self.journal.path}: {self.journal_status}')
 
-    def defer_path(self, msg, handler):
+    def defer_path(self, msg: Any, handler: Callable[[Any], None]) -> bool:
         """
         Keep a path that comes while a journal waits for the robot; True when kept.
 
@@ -224,7 +228,7 @@ class RobotLink:
                 f'on the motion: {message}')
         return success
 
-    def write_journal(self):
+    def write_journal(self) -> None:
         """Write the journal when the session changed (before a command goes out, too)."""
         if self.journal is None or self._pending is not None:
             return
@@ -315,7 +319,7 @@ class RobotLink:
 
     # ---------------------------------------------------------------- reports
 
-    def report(self):
+    def report(self) -> tuple[str, dict[str, str]]:
         """(level, values) for the planner's diagnostics."""
         if not self.enabled:
             return supervision.OK, {'robot': 'not watched (require_robot false)',

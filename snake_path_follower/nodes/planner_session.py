@@ -31,21 +31,28 @@ adopted. So no command breaks a joint limit, jumps beyond the speed bounds or le
 corridor, whatever the path: on a path the snake cannot follow it stops, it does not improvise.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 import math
 import threading
 import time
 import traceback
-from typing import Optional
+from typing import Any, Callable
 
 import numpy as np
+import numpy.typing as npt
 
-from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
+from snake_path_follower.core import Arrangement, PathError, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core import preview, safety
 from snake_path_follower.core.follower import INTERPOLATIONS
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: F401
 from snake_path_follower.robot_description import (
     body_length, ConfigError, feed_travel, planning_problems)
+
+# (pitch, yaw, feed) of a command: rad (n,), rad (n,), m.
+Pose = tuple[np.ndarray, np.ndarray, float]
+# What a service answers: (success, message).
+Outcome = tuple[bool, str]
 
 IDLE = 'idle'
 FOLLOWING = 'following'
@@ -101,10 +108,10 @@ class PlannerConfig:
     TIMING = ('step_period',)
 
     @classmethod
-    def names(cls):
+    def names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
 
-    def updated(self, values):
+    def updated(self, values: dict[str, Any]) -> 'PlannerConfig':
         """Return a copy with `values` (name -> value) applied, converted to the field types."""
         converted = {}
         for name, value in values.items():
@@ -116,16 +123,16 @@ class PlannerConfig:
         return replace(self, **converted)
 
     @property
-    def total_length(self):
+    def total_length(self) -> float:
         """Return the body length in m, by the robot description's rule."""
         return body_length(self.link_lengths)
 
     @property
-    def stroke(self):
+    def stroke(self) -> float:
         """Return the feed stroke in m (0 in the parameter means the total body length)."""
         return feed_travel(self.link_lengths, self.feed_stroke)
 
-    def problems(self):
+    def problems(self) -> list[str]:
         """Every reason why this configuration cannot be used (empty when it can)."""
         # The robot's entries by the robot description's own rules (one set for every node).
         found = planning_problems(self.link_lengths, self.joint_limits, self.feed_stroke)
@@ -169,12 +176,12 @@ class PlannerConfig:
                 found.append(f'{name} must be in (0, {high:g}] {unit}, got {value}')
         return found
 
-    def limit_array(self):
+    def limit_array(self) -> np.ndarray:
         """Return the cone limit of every joint (n,), rad (one value spread over all)."""
         return np.broadcast_to(np.asarray(self.joint_limits, dtype=float),
                                (len(self.link_lengths),)).copy()
 
-    def safety_limits(self):
+    def safety_limits(self) -> safety.SafetyLimits:
         """Return the bounds of one step (core.safety.SafetyLimits) of this configuration."""
         return safety.SafetyLimits.from_speeds(
             self.limit_array(),
@@ -183,7 +190,7 @@ class PlannerConfig:
             max_tip_deviation=self.max_tip_deviation,
             max_body_deviation=self.max_body_deviation)
 
-    def check(self):
+    def check(self) -> 'PlannerConfig':
         """Raise ConfigError with every problem, or return self."""
         found = self.problems()
         if found:
@@ -210,7 +217,7 @@ class SubmitResult:
     accepted: bool
     reason: str = ''
     # The first step's command when the path started a motion (publish it right away).
-    command: Command = None
+    command: Command | None = None
     # Not taken up because a newer path came (neither accepted nor rejected).
     superseded: bool = False
 
@@ -249,7 +256,7 @@ class SessionStatus:
     version: int              # changes whenever anything above does
     interlock: str            # why nothing is commanded ('' when nothing holds it)
     held: bool                # paused by the interlock, not by the operator
-    forecast: Optional[preview.Forecast]  # dry run of the path, None until it is in
+    forecast: preview.Forecast | None  # dry run of the path, None until it is in
 
 
 @dataclass(frozen=True)
@@ -259,9 +266,9 @@ class MotionSnapshot:
     version: int
     state: str
     resume_state: str
-    path: Optional[TargetPath]          # being followed
+    path: TargetPath | None          # being followed
     tip: np.ndarray           # (3,) m, a copy
-    follower: Optional[PathFollower]    # a copy of the session's
+    follower: PathFollower | None    # a copy of the session's
     tip_arc_length: float
     feed: float
     body: safety.Body         # of the last command
@@ -310,13 +317,14 @@ class Stats:
     error_traceback: str = ''  # of the last failed step, for the log (error: for diagnostics)
     errors: int = 0  # failed steps
     blocks: int = 0
-    block: Block = None
+    block: Block | None = None
 
 
 class PlannerSession:
     """Thread-safe path following session: state machine around one core PathFollower."""
 
-    def __init__(self, config, clock=time.perf_counter):
+    def __init__(self, config: PlannerConfig,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self._clock = clock
         # Re-entrant: an emit callback (lock held) may read the session, e.g. for the journal.
         self._lock = threading.RLock()
@@ -344,14 +352,14 @@ class PlannerSession:
                           feed_stroke=config.stroke)
 
     @property
-    def config(self):
+    def config(self) -> PlannerConfig:
         return self._config
 
     @property
-    def n_sections(self):
+    def n_sections(self) -> int:
         return len(self._config.link_lengths)
 
-    def reconfigure(self, config):
+    def reconfigure(self, config: PlannerConfig) -> str:
         """Use `config` from now on; return '' or the reason it was refused."""
         found = config.problems()
         if found:
@@ -387,7 +395,7 @@ class PlannerSession:
         self._body = np.asarray(self._model.straight_points(0.0), dtype=float)
         self._tip_arc_length = 0.0
 
-    def warm_up(self):
+    def warm_up(self) -> None:
         """
         Run a short path through a throwaway session, so the first real path starts fast.
 
@@ -407,7 +415,9 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- paths
 
-    def submit_path(self, points, emit=None, newer_waiting=None):
+    def submit_path(self, points: np.ndarray | Sequence[Sequence[float]],
+                    emit: Callable[[Command], None] | None = None,
+                    newer_waiting: Callable[[], bool] | None = None) -> SubmitResult:
         """
         Validate, resample and join a new path (N x 3 m); SubmitResult says what happened.
 
@@ -484,11 +494,11 @@ class PlannerSession:
                                snapshot.body, config.feed_step, cancelled=cancelled,
                                start_arc=start_arc)
 
-    def reject(self, reason):
+    def reject(self, reason: str) -> SubmitResult:
         """Record a path refused before it reached the session (e.g. a wrong frame)."""
         return self._reject(reason)
 
-    def supersede(self):
+    def supersede(self) -> SubmitResult:
         """Record a path dropped for a newer one before it was taken up."""
         with self._lock:
             self.stats.paths_superseded += 1
@@ -587,7 +597,7 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- stepping
 
-    def step(self, emit=None):
+    def step(self, emit: Callable[[Command], None] | None = None) -> Command | None:
         """
         Run one step of the current motion; return the Command to publish, or None.
 
@@ -728,7 +738,7 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- services
 
-    def pause(self):
+    def pause(self) -> Outcome:
         """Hold the current command; (success, message)."""
         with self._lock:
             if self._state in (FOLLOWING, RETRACTING):
@@ -741,7 +751,7 @@ class PlannerSession:
                 return True, 'already paused'
             return False, f'nothing to pause: state is {self._state}'
 
-    def resume(self):
+    def resume(self) -> Outcome:
         """Go on with the paused motion; (success, message)."""
         with self._lock:
             if self._interlock:
@@ -758,7 +768,7 @@ class PlannerSession:
                                'a path that can be joined at the tip')
             return False, f'nothing to resume: state is {self._state}'
 
-    def retract(self):
+    def retract(self) -> Outcome:
         """Feed back along the traversed path to the entry point; (success, message)."""
         with self._lock:
             if self._state == IDLE:
@@ -774,7 +784,7 @@ class PlannerSession:
             self._version += 1
             return True, 'retracting along the traversed path'
 
-    def reset(self):
+    def reset(self) -> Outcome:
         """Forget the path and the reports; only with the body retracted (no jump)."""
         with self._lock:
             if self._feed > RETRACTED_FEED:
@@ -795,10 +805,10 @@ class PlannerSession:
     # ---------------------------------------------------------------- reports
 
     @property
-    def state(self):
+    def state(self) -> str:
         return self._state
 
-    def status(self):
+    def status(self) -> SessionStatus:
         """Return a consistent SessionStatus of the state and figures (diagnostics, markers)."""
         with self._lock:
             stats = replace(self.stats)
@@ -828,7 +838,7 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- interlock
 
-    def interlock(self, reason):
+    def interlock(self, reason: str) -> bool:
         """
         Command nothing while `reason` is set (the robot is not known to be there); '' lifts it.
 
@@ -846,7 +856,7 @@ class PlannerSession:
             self._version += 1
             return True
 
-    def planned_pose(self):
+    def planned_pose(self) -> Pose:
         """Return the pose of the last command, (pitch, yaw, feed): where the robot should be."""
         with self._lock:
             return self._pitch.copy(), self._yaw.copy(), self._feed
@@ -857,7 +867,7 @@ class PlannerSession:
     JOURNAL_PLANNING = ('feed_step', 'sampling_interval', 'interpolation', 'use_joint_limits',
                         'iteration_tolerance', 'max_iterations')
 
-    def journal_record(self):
+    def journal_record(self) -> tuple[dict[str, Any], int]:
         """Return what a restart needs to go on (plain JSON values) and its version."""
         with self._lock:
             config = self._config
@@ -874,7 +884,8 @@ class PlannerSession:
                 'planning': {name: getattr(config, name) for name in self.JOURNAL_PLANNING},
             }, self._version
 
-    def replay(self, record, feed=None):
+    def replay(self, record: dict[str, Any], feed: float | None = None
+               ) -> tuple[PathFollower, TargetPath, Arrangement]:
         """
         Rebuild the motion of a journal record: (follower, path, arrangement) at a feed.
 
@@ -908,17 +919,18 @@ class PlannerSession:
                                             target - arrangement.base_displacement))
         return follower, path, arrangement
 
-    def replayed_pose(self, arrangement):
+    def replayed_pose(self, arrangement: Arrangement) -> Pose:
         """Return the command pose (pitch, yaw, feed) of a replayed arrangement."""
         return self.held_pose(arrangement.pitch, arrangement.yaw,
                               arrangement.base_displacement)
 
-    def held_pose(self, pitch, yaw, feed):
+    def held_pose(self, pitch: npt.ArrayLike, yaw: npt.ArrayLike, feed: float) -> Pose:
         """Return (pitch, yaw, feed) as a command may hold it: within the limits and stroke."""
         pitch, yaw, _ = clamp_to_cone(pitch, yaw, np.asarray(self._config.joint_limits))
         return pitch, yaw, float(np.clip(feed, 0.0, self._config.stroke))
 
-    def restore(self, record, follower, path, arrangement, pose=None):
+    def restore(self, record: dict[str, Any], follower: PathFollower, path: TargetPath,
+                arrangement: Arrangement, pose: Pose | None = None) -> Outcome:
         """
         Take over a replayed journal motion (state idle only): paused at the recorded pose.
 
@@ -931,7 +943,8 @@ class PlannerSession:
                 return False, f'not restored: the planner is {self._state}'
             return self._take_over(record, follower, path, arrangement, pose)
 
-    def rewind(self, record, follower, path, arrangement, pose):
+    def rewind(self, record: dict[str, Any], follower: PathFollower, path: TargetPath,
+               arrangement: Arrangement, pose: Pose) -> Outcome:
         """
         Hold a motion paused by the interlock at the robot's pose, behind the commanded one.
 
