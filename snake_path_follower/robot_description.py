@@ -17,6 +17,7 @@ parameters its entries are `robot.<name>`. The bridge publishes the description 
 No ROS imports (numpy and the core only).
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 import hashlib
 import json
@@ -45,12 +46,12 @@ class ConfigError(ValueError):
     """A configuration (planner or hardware) that cannot be used; the message says why."""
 
 
-def body_length(link_lengths):
+def body_length(link_lengths: Sequence[float]) -> float:
     """Return the length of the body (m): the sum of the link lengths."""
     return float(sum(float(v) for v in link_lengths))
 
 
-def feed_travel(link_lengths, feed_stroke):
+def effective_stroke(link_lengths: Sequence[float], feed_stroke: float) -> float:
     """Return the feed stroke in m: `feed_stroke`, where 0 means the body length."""
     return float(feed_stroke) if feed_stroke > 0.0 else body_length(link_lengths)
 
@@ -287,7 +288,7 @@ class RobotDescription:
     @property
     def stroke(self):
         """Return the feed stroke in m (0 in the entry means the total body length)."""
-        return feed_travel(self.link_lengths, self.feed_stroke)
+        return effective_stroke(self.link_lengths, self.feed_stroke)
 
     def snake_model(self):
         """Return the core's model: link lengths, per-joint limits, feed stroke."""

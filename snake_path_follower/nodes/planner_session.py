@@ -47,7 +47,7 @@ from snake_path_follower.core import preview, safety
 from snake_path_follower.core.follower import INTERPOLATIONS
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: F401
 from snake_path_follower.robot_description import (
-    body_length, ConfigError, feed_travel, planning_problems)
+    body_length, ConfigError, effective_stroke, planning_problems)
 
 # (pitch, yaw, feed) of a command: rad (n,), rad (n,), m.
 Pose = tuple[np.ndarray, np.ndarray, float]
@@ -130,7 +130,7 @@ class PlannerConfig:
     @property
     def stroke(self) -> float:
         """Return the feed stroke in m (0 in the parameter means the total body length)."""
-        return feed_travel(self.link_lengths, self.feed_stroke)
+        return effective_stroke(self.link_lengths, self.feed_stroke)
 
     def problems(self) -> list[str]:
         """Every reason why this configuration cannot be used (empty when it can)."""
