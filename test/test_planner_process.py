@@ -137,4 +137,9 @@ def test_a_u_turn_stops_blocked_logged_once_with_error_and_no_jump(ros):
         assert ros.call(Trigger, 'planner/retract').success
         wait_for(lambda: planner_status(diagnostics).get('message') == 'idle', DEADLINE,
                  what='retracted from blocked')
+        # After a reset (new counters) the same stop is a new event: logged once again.
+        assert ros.call(Trigger, 'planner/reset').success
+        paths.publish(path_msg(u_turn))
+        wait_for(lambda: planner.output().count('blocked while following') == 2, DEADLINE,
+                 what='the second stop logged')
         assert planner.alive()

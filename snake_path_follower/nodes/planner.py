@@ -179,7 +179,7 @@ class Planner(Node):
         # The path's points and their marker points.
         self._marker_path: tuple[np.ndarray | None, list[Point]] = (None, [])
         self._diagnostics_sent = -math.inf
-        self._blocks_logged = 0
+        self._blocks_logged = (None, 0)  # (the session's Stats, its blocks) logged
         self._errors_logged = (None, 0)  # (the session's Stats, its failed steps) logged
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
@@ -301,8 +301,10 @@ class Planner(Node):
     def _log_stops(self):
         """Log each stop at a step that was not safe to take, and each failed step, once."""
         stats = self._session.stats
-        if stats.blocks > self._blocks_logged:
-            self._blocks_logged = stats.blocks
+        # Counted per Stats: a reset starts new ones, whose first block is logged again.
+        logged_stats, logged = self._blocks_logged
+        if stats.blocks and (stats is not logged_stats or stats.blocks > logged):
+            self._blocks_logged = (stats, stats.blocks)
             block = stats.block
             if block is not None:
                 self.get_logger().error(block.message)
