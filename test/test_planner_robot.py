@@ -235,13 +235,6 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         # planner commanded on until it noticed (joint_states_timeout): it goes on from the
         # robot's pose, a few steps back along the motion, not from its last command.
         with rig.bridge() as again:
-            # Where the drives stood, as the new bridge reads them (once it has the feed).
-            def measured():
-                return [m.position[-1] for m in stamped_after(rig.states, restarted)
-                        if math.isfinite(m.position[-1])]
-
-            wait_for(measured, DEADLINE, what='joint_states of the new bridge')
-            stood = measured()[0]
             try:
                 wait_for(lambda: state(rig.diagnostics) == 'following', DEADLINE)
             except AssertionError:
@@ -251,10 +244,18 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
                      what='10 more steps')
             assert len([m for m in stamped_after(rig.feed, paused)
                         if stamp(m) < restarted]) <= 1
-            feed = [m.position[0] for m in stamped_after(rig.feed, restarted)]
+            resumed = stamped_after(rig.feed, restarted)
+            feed = [m.position[0] for m in resumed]
+            # Where the drives stood, as the new bridge read them before the planner went on.
+            reports = [(round(stamp(m) - restarted, 3), round(m.position[-1], 4))
+                       for m in stamped_after(rig.states, restarted)
+                       if math.isfinite(m.position[-1])]
+            before = [feed_m for at, feed_m in reports if at < stamp(resumed[0]) - restarted]
+            assert before, reports
+            stood = before[-1]
             # On from the robot's pose, behind the last command.
             assert last_command - feed[0] > 0.005, (feed[:3], last_command)
-            assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
+            assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood, reports[:8])
             assert np.all(np.diff(feed) > 0) and np.max(np.diff(feed)) <= 0.005 + 1e-9
         # Logged once per silence, not per check (a bridge starting up on a loaded machine
         # may leave a second short gap before its encoders report).
