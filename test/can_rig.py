@@ -96,8 +96,12 @@ class Rig:
     """Recorder, mock robot and master on one fresh virtual channel, in real time."""
 
     def __init__(self, bus_class=None, clock=None, sync_producer=True, mock_overrides=None,
-                 **settings):
-        """Take settings as BusConfig does; `mock_overrides` where the robot differs."""
+                 start=True, **settings):
+        """
+        Take settings as BusConfig does; `mock_overrides` where the robot differs.
+
+        `start` False leaves the master unconfigured (the test walks its life cycle).
+        """
         self.channel = f'test_can_{next(_channels)}'
         settings = {'interface': 'virtual', 'channel': self.channel, **settings}
         self.config = BusConfig.from_dict(settings)
@@ -109,7 +113,8 @@ class Rig:
         self.generator = SetpointGenerator(self.config)
         self.master = DriveMaster(self.config, self.generator, bus=self.bus, clock=self.clock,
                                   sync_producer=sync_producer)
-        self.master.start()
+        if start:
+            self.master.start()
 
     def enabled(self):
         return self.master.snapshot().motion_allowed
@@ -130,9 +135,9 @@ class SteppedRig(Rig):
     heartbeats. Slower than real time (a slow or busy machine) only spaces them closer.
     """
 
-    def __init__(self, **settings):
+    def __init__(self, start=True, **settings):
         self.sim = SimClock()
-        super().__init__(clock=self.sim, sync_producer=False, **settings)
+        super().__init__(clock=self.sim, sync_producer=False, start=start, **settings)
         self.period = self.config.control_period
         self._sync_bus = VirtualBus(channel=self.channel)
         self._pace = time.monotonic()

@@ -11,16 +11,27 @@ Threads and who owns what:
 - canopen's Notifier thread only receives: TPDOs, heartbeats and EMCYs are decoded and handed
   over under `self._lock`; nothing there sends or blocks;
 - the configurer thread sends only to a node that booted after it was configured (its SDO
-  configuration again, then NMT start for that node); canopen's send lock orders its frames
-  with the control thread's.
+  configuration again, then NMT start for that node while active); canopen's send lock orders
+  its frames with the control thread's. While inactive (no control thread) it also judges the
+  nodes' health every heartbeat period; it sends nothing for that;
+- the caller's thread sends only in the life-cycle calls below, never while the control
+  thread runs (deactivate stops it before it sends SHUTDOWN).
 
-Start-up (`start`): NMT pre-operational (broadcast), per node SDO configuration (heartbeat
-time, PDO mapping and transmission types, CSP mode, 0x60C2 = SYNC period, quick stop option,
-software position limits), NMT start (broadcast), SYNC, control thread. A boot-up message
-from a node after that (powered up late, power cycled, reset: its object dictionary is back at
-the EDS defaults) makes it stale until it is configured and started again. The drive state machine
-is then walked by PDO, all drives at once (`object_layout.next_controlword`), never by the
-blocking BaseNode402 setters.
+Life cycle (the bridge's lifecycle transitions map onto it one to one):
+- `configure`: open the bus, NMT pre-operational (broadcast), per node SDO configuration
+  (heartbeat time, PDO mapping and transmission types, CSP mode, 0x60C2 = SYNC period, quick
+  stop option, software position limits). Nothing cyclic is sent: no SYNC, no RPDO.
+- `activate`: NMT start (broadcast), SYNC, control thread. The drives' goal stays disabled
+  until `enable`.
+- `deactivate`: control thread and SYNC stop, every drive gets SHUTDOWN (power stage off) at
+  the target it holds, applied by one last SYNC; back to configured.
+- `close`: deactivate if active, disconnect (closing the bus the master opened).
+- `start` = configure + activate; `stop` sends SHUTDOWN from any configured state (also
+  inactive: belt and braces), then closes.
+A boot-up message from a node after configure (powered up late, power cycled, reset: its object
+dictionary is back at the EDS defaults) makes it stale until it is configured (and, while
+active, started) again. The drive state machine is walked by PDO, all drives at once
+(`object_layout.next_controlword`), never by the blocking BaseNode402 setters.
 
 Safety: motion (setpoints from the SetpointGenerator) only while the goal is 'enabled', every
 drive reports OPERATION ENABLED and every node is healthy (heartbeat, TPDO fresh, no fault);
@@ -151,9 +162,12 @@ class DriveMaster:
     """Owns a canopen.Network on a python-can bus; runs SYNC, the state machine and setpoints."""
 
     def __init__(self, config, generator, bus=None, logger=None, clock=time.monotonic,
-                 sync_producer=True):
+                 sync_producer=True, bus_factory=None):
         """
-        Use `bus` if given (e.g. a virtual bus), else create one from the config on start.
+        Use `bus` if given (e.g. a virtual bus), else open one at every configure().
+
+        The bus is opened from the config, or by `bus_factory()` where given (a traced bus);
+        an opened bus is the master's: close() shuts it down. A given `bus` is the caller's.
 
         `clock` (monotonic seconds) times everything the master decides by: frame arrivals,
         timeouts, setpoint samples. `sync_producer` False leaves the SYNC to someone else on
@@ -167,10 +181,12 @@ class DriveMaster:
         self.log = logger or LOG
         self._bus = bus
         self._own_bus = bus is None
+        self._bus_factory = bus_factory
         self.network = None
         self._lock = threading.Lock()  # state handed over by the Notifier thread
         self._control_lock = threading.Lock()  # one control cycle / zeroing at a time
-        self._stop = threading.Event()
+        self._stop = threading.Event()  # the control thread ends (deactivate)
+        self._closing = threading.Event()  # the configurer thread ends (close)
         # Control cycle pacing: the pacing drive's TPDO answers a SYNC (see _run).
         self._answers = threading.Condition()
         self._answered = 0
@@ -228,16 +244,38 @@ class DriveMaster:
         self._configurer_thread = None
 
     # --- life cycle ----------------------------------------------------------------------
-    def start(self):
-        """Configure every node, start them, start SYNC and the control thread."""
+    # configure() -> activate() -> deactivate() -> activate() ... -> close(); configure()
+    # again after close(). start() is configure() + activate(), stop() disables the drives
+    # from any of these states and closes.
+    @property
+    def configured(self):
+        """True from configure() until close(): the bus is open, the nodes configured."""
+        return self.network is not None
+
+    @property
+    def active(self):
+        """True from activate() until deactivate() or close(): SYNC and control cycle run."""
+        return self._thread is not None
+
+    def configure(self):
+        """
+        Open the bus and configure every node by SDO; nothing cyclic is sent yet.
+
+        NMT pre-operational (broadcast), then each node's SDO configuration. A node that does
+        not answer stays unconfigured (reported) until it boots. Also after close().
+        """
+        if self.configured:
+            return
         c = self.config
         # Python hands the GIL over every 5 ms by default; with a dozen busy threads (rclpy
         # executors, bus notifiers) a waking control thread could wait 100+ ms for it. 1 ms
         # keeps the control period and the frame timestamps honest (process-wide setting).
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)
+        self._reset_session()
         if self._bus is None:
-            self._bus = open_bus(c.interface, c.channel, c.bitrate, c.udp_port)
+            self._bus = (self._bus_factory() if self._bus_factory is not None else
+                         open_bus(c.interface, c.channel, c.bitrate, c.udp_port))
         self._bus.set_filters(master_filters(c))
         _enlarge_receive_buffer(self._bus)
         self.network = canopen.Network(self._bus)
@@ -266,6 +304,23 @@ class DriveMaster:
                 lambda node, e=encoder: self._configure_encoder(node, e))
         for status in self.drives + self.encoders:
             self._configure(status)
+        self._started_at = self._clock()
+        self._closing.clear()
+        self._configurer_thread = threading.Thread(
+            target=self._reconfigure_booted, name='drive_master_configurer', daemon=True)
+        self._configurer_thread.start()
+
+    def activate(self):
+        """Start every node (NMT start), the SYNC and the control thread; drives stay as set."""
+        if self.active:
+            return
+        if not self.configured:
+            raise RuntimeError('activate: not configured (call configure first)')
+        with self._control_lock:
+            self._last_cycle = None  # the time inactive is no late cycle
+            self._sample_time = None
+            self._motion_was_allowed = False
+            self._hold_reason = 'starting'
         self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START, 0]))
         self._started_at = self._clock()
         if self._sync_producer:
@@ -273,42 +328,111 @@ class DriveMaster:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name='drive_master', daemon=True)
         self._thread.start()
-        self._configurer_thread = threading.Thread(
-            target=self._reconfigure_booted, name='drive_master_configurer', daemon=True)
-        self._configurer_thread.start()
+
+    def deactivate(self):
+        """Hold every drive's target and disable it (SHUTDOWN); stop SYNC and control cycle."""
+        if self.active:
+            self._halt()
+            self.log.info('deactivate: every drive sent SHUTDOWN (power stage off) at its held '
+                          'target; SYNC and the control cycle stopped')
+
+    def close(self):
+        """Deactivate if active, then disconnect (and close the bus if the master opened it)."""
+        self.deactivate()
+        if self._configurer_thread is not None:
+            self._closing.set()
+            self._reconfigure.set()
+            self._configurer_thread.join(timeout=2.0)
+            self._configurer_thread = None
+        if self.network is not None:
+            if self._own_bus:
+                self.network.disconnect()  # shuts the bus down
+                self._bus = None  # a later configure() opens a new one
+            elif self.network.notifier is not None:
+                self.network.notifier.stop(1.0)
+            self.network = None
+
+    def start(self):
+        """Configure every node, start them, start SYNC and the control thread."""
+        self.configure()
+        self.activate()
 
     def stop(self):
-        """Disable the drives (best effort), stop SYNC and the control thread, disconnect."""
+        """Disable the drives (SHUTDOWN, also when inactive), stop SYNC and control, close."""
+        if self.configured:
+            self._halt()
+            self.log.info('shutdown: every drive sent SHUTDOWN (power stage off); SYNC and '
+                          'the control cycle stopped')
+        self.close()
+
+    def _halt(self):
+        """
+        Stop the control thread and the SYNC, then send every drive SHUTDOWN at its target.
+
+        The RPDOs are synchronous: a drive acts on one at the next SYNC. As SYNC producer the
+        master sends that one SYNC itself, after the periodic SYNC has stopped; otherwise the
+        SYNC producer's next SYNC applies it.
+        """
         if self._thread is not None:
-            self._goal = ol.GOAL_DISABLED
+            with self._lock:
+                self._goal = ol.GOAL_DISABLED
+                self._fault_reset_armed = False
             self._stop.set()
             with self._answers:
                 self._answers.notify_all()
             self._thread.join(timeout=2.0)
             self._thread = None
-            self._reconfigure.set()
-            self._configurer_thread.join(timeout=2.0)
-            self._configurer_thread = None
-            for i, drive in enumerate(self.config.drives):
-                target = self._targets[i] if self._targets[i] is not None else 0
-                try:
-                    self.network.send_message(drive.rpdo_cob_id,
-                                              ol.DRIVE_RPDO.pack(ol.CW_SHUTDOWN, target))
-                except (can.CanError, RuntimeError):
-                    pass
-            self.log.info('shutdown: every drive sent SHUTDOWN (power stage off); SYNC and '
-                          'the control cycle stopped')
-        if self.network is not None:
+            self._reconfigure.set()  # the configurer thread watches health from now on
+        self.generator.hold()
+        if self._sync_task is not None:
             try:
-                if self._sync_task is not None:
-                    self._sync_task.stop()
-            except Exception:  # noqa: B902 - a stopped task may raise on stop; shutting down
+                self._sync_task.stop()
+            except Exception:  # noqa: B902 - a stopped task may raise on stop; stopping
                 pass
-            if self._own_bus:
-                self.network.disconnect()
-            elif self.network.notifier is not None:
-                self.network.notifier.stop(1.0)
-            self.network = None
+            self._sync_task = None
+        self._sync_running = False
+        for i, drive in enumerate(self.config.drives):
+            target = self._targets[i] if self._targets[i] is not None else 0
+            self._controlwords[i] = ol.CW_SHUTDOWN
+            try:
+                self.network.send_message(drive.rpdo_cob_id,
+                                          ol.DRIVE_RPDO.pack(ol.CW_SHUTDOWN, target))
+            except (can.CanError, RuntimeError):
+                pass
+        if self._sync_producer:
+            self._send_retrying(ol.SYNC_COB_ID, b'', attempts=2)
+        with self._lock:
+            self._motion_was_allowed = False
+            self._hold_reason = 'inactive: drives disabled, nothing sent'
+
+    def _reset_session(self):
+        """Forget what the last configure() .. close() learnt of the nodes (a fresh bus)."""
+        c = self.config
+        with self._lock:
+            self.drives = [NodeStatus(d.name, d.node_id, 'drive') for d in c.drives]
+            self.encoders = [NodeStatus(e.name, e.node_id, 'encoder') for e in c.encoders]
+            self._goal = ol.GOAL_DISABLED
+            self._fault_reset_armed = False
+            self._motion_was_allowed = False
+            self._reset_correction = True
+            self._hold_reason = 'inactive: configured, nothing sent'
+            self._controlwords = [ol.CW_DISABLE_VOLTAGE] * len(c.drives)
+            self._targets = [None] * len(c.drives)
+            self._newest_frame = self._newest_seen = None
+            self._bus_faults = []
+            self._sync_error_time = None
+            self._rpdo_failing = 0
+        with self._answers:
+            self._answered = 0
+        self._pacing = int(np.argmax([d.tpdo_cob_id for d in c.drives]))
+        self._logged = {}
+        self._last_hold_reason = None
+        self._last_goal = None
+        self._last_cycle = None
+        self._sample_time = None
+        self._settling_since = None
+        self._settle_fault = ''
+        self._configurers = {}
 
     # --- commands from the node ------------------------------------------------------------
     def enable(self, on=True):
@@ -409,21 +533,34 @@ class DriveMaster:
         return False
 
     def _reconfigure_booted(self):
-        """Thread: configure again and start every node whose boot-up undid its configuration."""
-        while not self._stop.is_set():
-            self._reconfigure.wait()
+        """
+        Thread: configure again every node whose boot-up undid its configuration.
+
+        Such a node is started (NMT) only while the master is active; activate() starts
+        every node. While inactive the thread also judges the nodes' health (heartbeats,
+        faults) every heartbeat period: the control cycle that does it while active is off.
+        """
+        while not self._closing.is_set():
+            self._reconfigure.wait(timeout=None if self.active else self.config.heartbeat_period)
             self._reconfigure.clear()
-            if self._stop.is_set():
+            if self._closing.is_set():
                 return
+            if not self.active:
+                with self._control_lock:
+                    if not self.active and self._update_health(self._clock()):
+                        self._report_health()
             with self._lock:
                 booted = [s for s in self.drives + self.encoders
                           if not s.configured and s.boots]
             for status in booted:
                 if self._configure(status):
-                    self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START, status.node_id]))
+                    started = self.active
+                    if started:
+                        self._send_retrying(ol.NMT_COB_ID, bytes([ol.NMT_START,
+                                                                  status.node_id]))
                     self.log.warning('%s (node %d) booted after it was configured (power cycle '
-                                     'or reset): configured again and started', status.name,
-                                     status.node_id)
+                                     'or reset): configured again%s', status.name,
+                                     status.node_id, ' and started' if started else '')
 
     def _write_pdo(self, node, communication, mapping, cob_id, transmission_type, entries):
         sdo = node.sdo
@@ -715,12 +852,16 @@ class DriveMaster:
         self._send_frames(frames)
         self._check_sync()
         if changed:
-            snapshot = self.snapshot()
-            for callback in self._health_callbacks:
-                try:
-                    callback(snapshot)
-                except Exception:  # noqa: B902 - a callback must not stop the control loop
-                    self.log.exception('health callback failed')
+            self._report_health()
+
+    def _report_health(self):
+        """Hand a snapshot to every health callback (a change of health or hold reason)."""
+        snapshot = self.snapshot()
+        for callback in self._health_callbacks:
+            try:
+                callback(snapshot)
+            except Exception:  # noqa: B902 - a callback must not stop the control loop
+                self.log.exception('health callback failed')
 
     def _log_hold(self, before, reason):
         """Hold begins, changes or ends: one INFO line (the faults behind it log their own)."""
@@ -881,8 +1022,11 @@ class DriveMaster:
         time decides, so a real silence shows one control period later at most.
         """
         c = self.config
-        late = self._last_cycle is not None and now - self._last_cycle > 2.5 * c.control_period
-        self._last_cycle = now
+        active = self.active  # inactive: no SYNC, so no TPDO is due (heartbeats still are)
+        late = active and self._last_cycle is not None and \
+            now - self._last_cycle > 2.5 * c.control_period
+        if active:
+            self._last_cycle = now
         if late:
             self.late_cycles += 1
         grace = self._started_at is not None and now - self._started_at < max(
@@ -918,6 +1062,9 @@ class DriveMaster:
                         c.heartbeat_timeout:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for heartbeat' if grace else 'stale: heartbeat lost'
+                elif not active:
+                    health, level = 'ok', OK
+                    message = 'inactive' + (f', {state.lower()}' if state else '')
                 elif pdo_missing:
                     health, level = ('ok', OK) if grace else ('stale', ERROR)
                     message = 'waiting for TPDO' if grace else 'stale: no TPDO'

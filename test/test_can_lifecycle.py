@@ -1,0 +1,140 @@
+"""
+The master's life cycle as frames on the bus: configure, activate, deactivate, close (no ROS).
+
+What each step may send is the subject: configure only NMT and SDO (no SYNC, no RPDO, so
+nothing can move), activate the cyclic traffic, deactivate a SHUTDOWN to every drive at the
+target it holds, after which the control cycle answers no SYNC. Stepped rigs (simulated time,
+the test sends the SYNCs) except where the master's own SYNC is the subject.
+"""
+
+import logging
+
+from can_rig import Rig, SteppedRig
+import pytest
+from ros_support import wait_for
+from snake_path_follower.hardware import object_layout as ol
+
+
+@pytest.fixture
+def stepped():
+    rig = SteppedRig(start=False)
+    yield rig
+    rig.close()
+
+
+def _rpdos(rig, since=0):
+    """(node id, controlword, target) of every RPDO on the bus from frame `since` on."""
+    ids = {d.rpdo_cob_id: d.node_id for d in rig.config.drives}
+    frames = []
+    for _, cob_id, data in rig.recorder.every()[since:]:
+        if cob_id in ids:
+            frames.append((ids[cob_id], *ol.DRIVE_RPDO.unpack_from(data)))
+    return frames
+
+
+def _heartbeats_seen(rig, count):
+    """True once every node's heartbeat was on the bus at least `count` times."""
+    nodes = [d.node_id for d in rig.config.drives] + [e.node_id for e in rig.config.encoders]
+    return all(rig.recorder.count(ol.HEARTBEAT_BASE + n) >= count for n in nodes)
+
+
+def test_configure_sends_no_sync_and_no_rpdo_until_activate():
+    rig = Rig(start=False)  # the master is its own SYNC producer here
+    try:
+        rig.master.configure()
+        assert rig.master.configured and not rig.master.active
+        # Time passes as the nodes' heartbeats say (50 ms each): ten of them from every node.
+        wait_for(lambda: _heartbeats_seen(rig, 10), 10.0, what='ten heartbeats of every node')
+        assert rig.recorder.count(ol.SYNC_COB_ID) == 0
+        assert _rpdos(rig) == []
+        assert [data for _, data in rig.recorder.of(ol.NMT_COB_ID)] == [
+            bytes([ol.NMT_PRE_OPERATIONAL, 0])]
+        # Inactive, the master still watches the nodes: configured, heartbeat, no fault.
+        wait_for(lambda: all(n.health == 'ok' and n.message.startswith('inactive')
+                             for n in rig.master.snapshot().nodes), 5.0,
+                 what='every node ok (inactive)')
+        assert all(rig.mock.drive_state(d.node_id) == ol.SWITCH_ON_DISABLED
+                   for d in rig.config.drives)
+        rig.master.activate()
+        assert rig.master.active
+        wait_for(lambda: rig.recorder.count(ol.SYNC_COB_ID) >= 3 and len(_rpdos(rig)) >=
+                 3 * len(rig.config.drives), 5.0, what='SYNC and RPDOs once active')
+        assert bytes([ol.NMT_START, 0]) in [data for _, data in rig.recorder.of(ol.NMT_COB_ID)]
+        rig.master.enable(True)
+        wait_for(rig.enabled, 5.0, what='drives enabled once active')
+    finally:
+        rig.close()
+
+
+def test_activate_before_configure_is_refused(stepped):
+    with pytest.raises(RuntimeError, match='not configured'):
+        stepped.master.activate()
+    assert stepped.recorder.count(ol.NMT_COB_ID) == 0 and _rpdos(stepped) == []
+
+
+def test_deactivate_holds_and_shuts_every_drive_down_and_answers_no_more_syncs(stepped):
+    rig = stepped
+    rig.master.configure()
+    rig.master.activate()
+    rig.enable()
+    rig.sync(5)
+    held = list(rig.master._targets)
+    deactivated = len(rig.recorder.every())  # the answer to the last SYNC is in (sync())
+    rig.master.deactivate()
+    assert rig.master.configured and not rig.master.active
+    shutdown = wait_for(lambda: (lambda f: f if len(f) == len(rig.config.drives) else None)(
+        _rpdos(rig, since=deactivated)), 5.0, what='one SHUTDOWN RPDO per drive')
+    assert [(cw, target) for _, cw, target in shutdown] == [(ol.CW_SHUTDOWN, t) for t in held]
+    # A synchronous RPDO acts at the next SYNC (here the test's): every drive is disabled.
+    rig.sync(answered=False)
+    wait_for(lambda: all(rig.mock.drive_state(d.node_id) == ol.READY_TO_SWITCH_ON
+                         for d in rig.config.drives), 5.0, what='every drive READY TO SWITCH ON')
+    # The drives answer further SYNCs (still NMT operational); the master sends nothing back.
+    answers = rig.recorder.count(rig.config.drives[-1].tpdo_cob_id)
+    rig.sync(3, answered=False)
+    wait_for(lambda: rig.recorder.count(rig.config.drives[-1].tpdo_cob_id) >= answers + 3, 5.0,
+             what='the drives answering the SYNCs')
+    assert len(_rpdos(rig, since=deactivated)) == len(rig.config.drives)
+    assert not rig.master.snapshot().motion_allowed
+    # Active again: enabled from where the drives are, nothing jumps.
+    rig.master.activate()
+    rig.enable()
+    assert all(rig.mock.drive_state(d.node_id) == ol.OPERATION_ENABLED
+               for d in rig.config.drives)
+    assert list(rig.master._targets) == held
+
+
+def test_close_then_configure_again_configures_every_node_anew(stepped):
+    rig = stepped
+    rig.master.start()
+    rig.enable()
+    rig.master.close()
+    assert not rig.master.configured
+    requests = rig.recorder.count(ol.SDO_RX_BASE + rig.config.drives[0].node_id)
+    rig.master.configure()
+    assert rig.recorder.count(ol.SDO_RX_BASE + rig.config.drives[0].node_id) >= 2 * requests
+    assert all(n.configured for n in rig.master.snapshot().nodes)
+    rig.master.activate()
+    rig.enable()
+
+
+@pytest.mark.parametrize('active', [False, True])
+def test_stop_sends_shutdown_to_every_drive_from_inactive_and_active(stepped, caplog, active):
+    rig = stepped
+    rig.master.configure()
+    if active:
+        rig.master.activate()
+        rig.enable()
+    since = len(rig.recorder.every())
+    with caplog.at_level(logging.INFO, logger='snake_path_follower.hardware.drive_master'):
+        rig.master.stop()
+    assert not rig.master.configured
+    shutdown = wait_for(lambda: (lambda f: f if len(f) == len(rig.config.drives) else None)(
+        _rpdos(rig, since=since)), 5.0, what='one SHUTDOWN RPDO per drive')
+    assert {cw for _, cw, _ in shutdown} == {ol.CW_SHUTDOWN}
+    assert 'shutdown: every drive sent SHUTDOWN' in caplog.text
+    if active:
+        rig.sync(answered=False)
+        wait_for(lambda: all(rig.mock.drive_state(d.node_id) == ol.READY_TO_SWITCH_ON
+                             for d in rig.config.drives), 5.0,
+                 what='every drive READY TO SWITCH ON')
