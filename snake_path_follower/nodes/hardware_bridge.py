@@ -15,6 +15,16 @@ A thin rclpy adapter around `hardware.drive_master.DriveMaster` (the CAN side ha
                 blocks it), ~/quick_stop (std_srvs/Trigger),
                 ~/zero (std_srvs/Trigger: the current pose is the straight pose; refused
                 unless every joint's encoders read a bending below `zero_tolerance`)
+Managed (lifecycle) node, `ros2 lifecycle set /hardware_bridge <transition>`:
+    configure   open the bus, configure every node by SDO (nothing cyclic sent)
+    activate    NMT start, SYNC, control cycle; the drives are enabled by `auto_enable` at
+                once, else by ~/enable
+    deactivate  hold and disable every drive (SHUTDOWN at its target), SYNC and cycle stop
+    cleanup     close the bus
+    shutdown    from any state: drives disabled (SHUTDOWN, if the bus is open), bus closed
+`autostart` (default true) runs configure and activate at start, as a plain node started.
+Not active, commands are ignored and counted (`ignored_commands`), ~/enable, ~/quick_stop and
+~/zero refused, joint_states not published; diagnostics go on (`lifecycle_state`, WARN).
 Diagnostics levels: OK following commands or idle without any; WARN not enabled, settling,
 or a clamp of a command beyond the limits within the last second; ERROR any node fault or
 bus fault (the events themselves are logged once by the CAN side, `hardware.drive_master`).
@@ -36,7 +46,7 @@ import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.can_trace import check_trace_file, open_traced_bus
@@ -53,6 +63,14 @@ from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 NODE_NAME = 'hardware_bridge'
+UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active', 'finalized'
+# What the bridge status says in each lifecycle state but active.
+STATE_MESSAGES = {
+    UNCONFIGURED: 'unconfigured: CAN bus closed; configure, then activate',
+    INACTIVE: 'inactive: nodes configured, nothing sent (no SYNC, no RPDO), drives disabled; '
+              'activate to move',
+    FINALIZED: 'finalized: drives disabled, CAN bus closed',
+}
 # ~/zero: the largest bending (rad) the encoders may read for the pose to count as straight.
 ZERO_TOLERANCE = 0.035
 ENABLE_WAIT = 2.0  # s that ~/enable waits for motion to become possible
@@ -81,7 +99,7 @@ class _Log:
         self._logger.error(self._format(message, args) + '\n' + traceback.format_exc())
 
 
-class HardwareBridge(Node):
+class HardwareBridge(LifecycleNode):
     """Bridges the planner's commands to the drives and the measured state back to ROS."""
 
     # The enable service waits (up to ENABLE_WAIT) for the drives: threads for the rest.
@@ -108,20 +126,33 @@ class HardwareBridge(Node):
         self._diagnostics_lock = threading.Lock()
         self._last_levels = None
 
+        self.declare_parameter('autostart', True, ParameterDescriptor(
+            description='configure and activate at start (a launch-free `ros2 run`); false: '
+                        'wait unconfigured for the lifecycle transitions', read_only=True))
+        self._ignored = 0  # commands that came while not active
+        self._state = UNCONFIGURED  # lifecycle state, as the transitions end
+        self._transition_error = None
+
         check_config(self.config)  # the drives' EDS offer what the master needs, or no start
         self.generator = SetpointGenerator(self.config)
-        # Optional CAN trace (hardware/can_trace.py): the master then runs on a traced bus.
+        # Optional CAN trace (hardware/can_trace.py): the master then runs on a traced bus,
+        # opened at every configure (the file then holds the bus from that configure on).
         self.declare_parameter('can_trace_file', '', ParameterDescriptor(
             description='record every CAN frame into this file (.log candump, .asc, .blf); '
             "'' = no trace", read_only=True))
         trace = self.get_parameter('can_trace_file').value
         if trace:
             check_trace_file(trace, error=ConfigError)
-        self._traced_bus = open_traced_bus(self.config, trace) if trace else None
-        self.master = DriveMaster(self.config, self.generator, bus=self._traced_bus,
-                                  logger=_Log(self.get_logger()))
+        self.master = DriveMaster(
+            self.config, self.generator, logger=_Log(self.get_logger()),
+            bus_factory=(lambda: open_traced_bus(self.config, trace)) if trace else None)
 
-        self._state_publisher = self.create_publisher(JointState, 'joint_states', 10)
+        # joint_states: a lifecycle publisher, published only while active: only then do the
+        # encoders and drives report (their TPDOs answer SYNC), so a message while inactive
+        # would repeat an old pose as if measured now. diagnostics and robot_description are
+        # plain publishers: the status (lifecycle state, node health) matters most while the
+        # bridge is not active, and the robot description holds in every state.
+        self._state_publisher = self.create_lifecycle_publisher(JointState, 'joint_states', 10)
         self._diagnostics_publisher = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # What this bridge runs with, for the planner to compare before it commands anything.
         self._description_publisher = self.create_publisher(
@@ -141,26 +172,127 @@ class HardwareBridge(Node):
             self.get_parameter('joint_states_period').value, self._publish_joint_states,
             callback_group=MutuallyExclusiveCallbackGroup())
         # Diagnostics go out from a thread of their own: every diagnostics_period, and at once
-        # when the control thread reports a change (it only sets an event, never publishes).
+        # when the control thread reports a change or a transition ends (they only set an
+        # event, never publish), in every lifecycle state.
         self._diagnostics_period = self.get_parameter('diagnostics_period').value
         self._diagnostics_due = threading.Event()
         self._diagnostics_stop = threading.Event()
         self._diagnostics_thread = threading.Thread(
             target=self._diagnostics_loop, name='bridge_diagnostics', daemon=True)
-
-        self.master.start()
         self.master.add_health_callback(lambda _snapshot: self._diagnostics_due.set())
-        self._diagnostics_thread.start()
         self._can_stopped = False
         self.context.on_shutdown(self._stop_can)  # also when the context goes first
-        c = self.config
-        self.get_logger().info(
-            f'CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, '
-            f'{len(c.drives)} drives, {len(c.encoders)} encoders, SYNC every '
-            f'{c.control_period * 1e3:.1f} ms')
-        if c.auto_enable:
-            self.master.enable(True)
-            self.get_logger().info('auto_enable: enabling the drives')
+        self._diagnostics_thread.start()
+        if self.get_parameter('autostart').value:
+            # As `ros2 lifecycle set` would, one transition after the other; a failure ends
+            # the start with its reason (run_node: exit 1), as a plain node's start did.
+            for transition in (self.trigger_configure, self.trigger_activate):
+                if transition() != TransitionCallbackReturn.SUCCESS:
+                    error = self._transition_error or RuntimeError(
+                        f'autostart: {transition.__name__} failed')
+                    self._stop_can()
+                    raise error
+
+    # --- lifecycle -----------------------------------------------------------------------
+    def _transition(self, name, action, goal):
+        """
+        Run a transition's `action`; log and report its end once, at INFO; return the code.
+
+        A bus that cannot be opened or sent on is a FAILURE (the state stays); anything else
+        an ERROR (on_error then disables the drives and closes the bus: unconfigured).
+        """
+        self._transition_error = None
+        try:
+            detail = action()
+        except (OSError, can.CanError) as error:
+            self._transition_error = error
+            self.get_logger().error(f'{name} failed, still {self._state}: cannot open the CAN '
+                                    f'bus: {error}' if name == 'configure' else
+                                    f'{name} failed, still {self._state}: {error}')
+            if name == 'configure':
+                self.master.close()  # whatever was opened
+            elif name == 'activate':
+                self.master.deactivate()
+            self._diagnostics_due.set()
+            return TransitionCallbackReturn.FAILURE
+        except Exception as error:  # noqa: B902 - reported; on_error takes it from here
+            self._transition_error = error
+            self.get_logger().error(f'{name} failed: {error!r}')
+            return TransitionCallbackReturn.ERROR
+        self._state = goal
+        self.get_logger().info(f'{name}: {detail}; now {goal}')
+        self._diagnostics_due.set()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state):
+        """Open the bus and configure every node by SDO (nothing cyclic is sent)."""
+        def configure():
+            self.master.configure()
+            c = self.config
+            configured = sum(n.configured for n in self.master.snapshot().nodes)
+            return (f'CAN {c.interface}:{c.channel} at {c.bitrate} bit/s, {len(c.drives)} '
+                    f'drives, {len(c.encoders)} encoders, SYNC every '
+                    f'{c.control_period * 1e3:.1f} ms once active; {configured} of '
+                    f'{len(c.drives) + len(c.encoders)} nodes configured by SDO')
+        return self._transition('configure', configure, INACTIVE)
+
+    def on_activate(self, state):
+        """Start the nodes, the SYNC and the control cycle; enable the drives if auto_enable."""
+        def activate():
+            self.master.activate()
+            super(HardwareBridge, self).on_activate(state)  # joint_states publisher on
+            if self.config.auto_enable:
+                self.master.enable(True)
+                return 'NMT start, SYNC and control cycle running; auto_enable: enabling ' \
+                    'the drives'
+            return 'NMT start, SYNC and control cycle running; drives disabled until ~/enable'
+        return self._transition('activate', activate, ACTIVE)
+
+    def on_deactivate(self, state):
+        """Hold and disable every drive (SHUTDOWN); stop the SYNC and the control cycle."""
+        def deactivate():
+            super(HardwareBridge, self).on_deactivate(state)
+            self.master.deactivate()
+            return 'drives disabled at their held targets, nothing sent'
+        return self._transition('deactivate', deactivate, INACTIVE)
+
+    def on_cleanup(self, state):
+        """Close the bus."""
+        def cleanup():
+            self.master.close()
+            return 'CAN bus closed'
+        return self._transition('cleanup', cleanup, UNCONFIGURED)
+
+    def on_shutdown(self, state):
+        """From any state: drives disabled (SHUTDOWN sent if the bus is open), bus closed."""
+        def shutdown():
+            was = self._state
+            if was == ACTIVE:
+                super(HardwareBridge, self).on_deactivate(state)
+            self.master.stop()  # logs 'shutdown: every drive sent SHUTDOWN' if configured
+            return (f'from {was}: ' + ('drives disabled, CAN bus closed' if was != UNCONFIGURED
+                                       else 'CAN bus closed, no drive was enabled'))
+        return self._transition('shutdown', shutdown, FINALIZED)
+
+    def on_error(self, state):
+        """Disable the drives and close the bus after a failed transition: unconfigured."""
+        try:
+            super().on_deactivate(state)
+            self.master.stop()
+        except Exception as error:  # noqa: B902 - best effort; finalized then
+            self.get_logger().error(f'error processing failed: {error!r}; finalized')
+            self._state = FINALIZED
+            return TransitionCallbackReturn.FAILURE
+        self._state = UNCONFIGURED
+        self.get_logger().info('error processing: drives disabled, CAN bus closed; now '
+                               'unconfigured')
+        self._diagnostics_due.set()
+        return TransitionCallbackReturn.SUCCESS
+
+    @property
+    def lifecycle_state(self):
+        """Return the lifecycle state the last transition ended in ('active', ...)."""
+        return self._state
 
     # --- commands ------------------------------------------------------------------------
     def _reject(self, topic, reason):
@@ -175,7 +307,20 @@ class HardwareBridge(Node):
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         return stamp if stamp > 0 else None
 
+    def _ignored_unless_active(self, topic):
+        """Count and ignore a command that came while not active; True when ignored."""
+        state = self._state
+        if state == ACTIVE:
+            return False
+        with self._lock:
+            self._ignored += 1
+        self.get_logger().warning(f'ignored {topic} command (nothing moves): the bridge is '
+                                  f'{state}, not active', throttle_duration_sec=1.0)
+        return True
+
     def _on_joint_command(self, msg):
+        if self._ignored_unless_active('joint_commands'):
+            return
         try:
             position, velocity = parse_command(msg.name, msg.position, msg.velocity,
                                                self._joint_names)
@@ -185,6 +330,8 @@ class HardwareBridge(Node):
         self.generator.command_joints(position, velocity, stamp=self._stamp(msg))
 
     def _on_feed_command(self, msg):
+        if self._ignored_unless_active('feed_command'):
+            return
         try:
             position, velocity = parse_command(msg.name, msg.position, msg.velocity, ['feed'])
         except CommandError as error:
@@ -201,8 +348,10 @@ class HardwareBridge(Node):
 
         Enable: once motion is possible (every drive enabled, every node healthy, no bus
         fault); otherwise, after `ENABLE_WAIT`, what still blocks it. Disable: once no drive
-        is OPERATION ENABLED.
+        is OPERATION ENABLED. Refused unless active (inactive, every drive is disabled).
         """
+        if self._refused_unless_active(response, 'enable' if request.data else 'disable'):
+            return response
         self.master.enable(request.data)
         deadline = time.monotonic() + ENABLE_WAIT
         while time.monotonic() < deadline:
@@ -228,13 +377,28 @@ class HardwareBridge(Node):
         self.get_logger().warning(f'~/enable: {response.message}')
         return response
 
+    def _refused_unless_active(self, response, what):
+        """Fill `response` with the refusal of `what` unless active; True when refused."""
+        state = self._state
+        if state == ACTIVE:
+            return False
+        response.success = False
+        response.message = (f'{what} refused: the bridge is {state}, not active (drives '
+                            'disabled); activate it first')
+        self.get_logger().warning(response.message)
+        return True
+
     def _on_quick_stop(self, request, response):
+        if self._refused_unless_active(response, 'quick stop'):
+            return response
         self.master.quick_stop()
         response.success = True
         response.message = 'quick stop sent to every drive; enable to move again'
         return response
 
     def _on_zero(self, request, response):
+        if self._refused_unless_active(response, 'zero'):
+            return response
         try:
             offsets = self.master.zero(tolerance=self._zero_tolerance)
         except RuntimeError as error:
@@ -252,6 +416,8 @@ class HardwareBridge(Node):
 
     # --- publishing ----------------------------------------------------------------------
     def _publish_joint_states(self):
+        if self._state != ACTIVE:
+            return  # no fresh measurement (see the publisher); the lifecycle publisher is off
         snapshot = self.master.snapshot()
         msg = JointState()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -277,25 +443,36 @@ class HardwareBridge(Node):
         with self._diagnostics_lock:
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
-            array.status.append(self._bridge_status(snapshot))
+            lifecycle = self._state
+            array.status.append(self._bridge_status(snapshot, lifecycle))
+            if lifecycle in (UNCONFIGURED, FINALIZED):
+                # The bus is closed: nothing is known of the nodes.
+                self._diagnostics_publisher.publish(array)
+                return
             for node, state in zip(snapshot.nodes, snapshot.drive_state + [None] * len(
                     snapshot.nodes)):
                 array.status.append(self._node_status(node, state))
             self._diagnostics_publisher.publish(array)
 
-    def _bridge_status(self, snapshot):
+    def _bridge_status(self, snapshot, lifecycle=ACTIVE):
         setpoints = snapshot.setpoints
-        unhealthy = [n for n in snapshot.nodes if n.health != 'ok']
+        unhealthy = [n for n in snapshot.nodes if n.health != 'ok'] \
+            if lifecycle in (INACTIVE, ACTIVE) else []
         with self._lock:
             rejected, last_rejection = self._rejected, self._last_rejection
-        if unhealthy or snapshot.bus_faults or snapshot.settle_fault:
+            ignored = self._ignored
+        if lifecycle != ACTIVE:
+            level = DiagnosticStatus.ERROR if unhealthy else DiagnosticStatus.WARN
+        elif unhealthy or snapshot.bus_faults or snapshot.settle_fault:
             level = DiagnosticStatus.ERROR
         elif not snapshot.motion_allowed or snapshot.hold_reason not in ('', IDLE) or \
                 setpoints['clamped_recently']:
             level = DiagnosticStatus.WARN
         else:
             level = DiagnosticStatus.OK  # following commands, or idle without any
-        message = snapshot.hold_reason or 'following commands'
+        message = STATE_MESSAGES.get(lifecycle) or snapshot.hold_reason or 'following commands'
+        if unhealthy and lifecycle == INACTIVE:
+            message += '; ' + ', '.join(f'{n.name} {n.health}' for n in unhealthy[:4])
         if setpoints['clamped_recently']:
             message += f'; clamped: {setpoints["last_warning"]}'
         loop = setpoints['closed_loop']
@@ -305,6 +482,7 @@ class HardwareBridge(Node):
             message += (f'; closed loop: {loop["at_bound"]} correction(s) at the bound '
                         f'{self.config.closed_loop_max_correction:g} rad')
         values = {
+            'lifecycle_state': lifecycle,
             'goal': snapshot.goal,
             'motion_allowed': str(snapshot.motion_allowed).lower(),
             'hold_reason': snapshot.hold_reason,
@@ -319,6 +497,7 @@ class HardwareBridge(Node):
             'sync_running': str(snapshot.sync_running).lower(),
             'late_control_cycles': str(snapshot.late_cycles),
             'rejected_commands': str(rejected),
+            'ignored_commands': str(ignored),  # came while not active
             'last_rejection': last_rejection,
             'last_clamp': setpoints['last_clamp'],
             'command_period': f'{setpoints["command_period"]:.4f}',
@@ -357,9 +536,7 @@ class HardwareBridge(Node):
             self._diagnostics_due.set()
             if self._diagnostics_thread.is_alive():
                 self._diagnostics_thread.join(timeout=2.0)
-            self.master.stop()
-            if self._traced_bus is not None:
-                self._traced_bus.shutdown()  # completes the trace file
+            self.master.stop()  # drives disabled in any state; closes a trace file too
 
     def destroy_node(self):
         """Disable the drives and stop the CAN side before the node goes."""
