@@ -183,6 +183,10 @@ class HardwareBridge(LifecycleNode):
         self._can_stopped = False
         self.context.on_shutdown(self._stop_can)  # also when the context goes first
         self._diagnostics_thread.start()
+        # rclpy's change_state raises on a transition the current state does not have (and
+        # then answers nothing); answer success false, as rclcpp does.
+        self._service_change_state.callback = self._checked_change_state(
+            self._service_change_state.callback)
         if self.get_parameter('autostart').value:
             # As `ros2 lifecycle set` would, one transition after the other; a failure ends
             # the start with its reason (run_node: exit 1), as a plain node's start did.
@@ -288,6 +292,18 @@ class HardwareBridge(LifecycleNode):
                                'unconfigured')
         self._diagnostics_due.set()
         return TransitionCallbackReturn.SUCCESS
+
+    def _checked_change_state(self, change_state):
+        def checked(request, response):
+            try:
+                return change_state(request, response)
+            except Exception as error:  # noqa: B902 - rclpy's RCLError: no such transition
+                response.success = False
+                transition = request.transition.label or request.transition.id
+                self.get_logger().warning(f'transition {transition} refused: not possible '
+                                          f'from {self._state} ({error})')
+                return response
+        return checked
 
     @property
     def lifecycle_state(self):

@@ -12,8 +12,8 @@ encoder modules behind it; its physics (drive lag, speed, cable elasticity) come
     subscribes  ~/inject (std_msgs/String): fault injection from outside the process, one
                 command per message: `stop_heartbeat <node id>`, `silence_encoder <node id>`,
                 `inject_fault <node id> [EMCY code]`, `restore [<node id>]` (no id: all)
-    publishes   diagnostics: `mock_robot: robot`, the faults injected now (on every change and
-                every 2 s)
+    publishes   diagnostics: `mock_robot: robot`, the faults injected now, the SYNCs seen and
+                the simulated drives' states (on every change and every 2 s)
 """
 
 import threading
@@ -123,8 +123,15 @@ class MockRobotNode(Node):
             level=DiagnosticStatus.WARN if faults else DiagnosticStatus.OK,
             message=('faults injected: ' + '; '.join(faults.values())) if faults
             else 'simulating, no fault injected')
+        states = [self.robot.drive_state(d.node_id) for d in self.config.drives]
+        counted = {state: states.count(state) for state in sorted(set(states))}
         status.values = [KeyValue(key='faults', value=str(len(faults))),
                          KeyValue(key='syncs', value=str(self.robot.syncs)),
+                         # the simulated drives' CiA 402 states, e.g. 'READY TO SWITCH ON: 19'
+                         KeyValue(key='drive_states', value=', '.join(
+                             f'{state}: {count}' for state, count in counted.items())),
+                         KeyValue(key='enabled_drives',
+                                  value=str(counted.get('OPERATION ENABLED', 0))),
                          KeyValue(key='last_rejection', value=rejection)]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
