@@ -33,7 +33,7 @@ def _rpdos(rig, since=0):
 
 
 def _heartbeats_seen(rig, count):
-    """True once every node's heartbeat was on the bus at least `count` times."""
+    """Return True once every node's heartbeat was on the bus at least `count` times."""
     nodes = [d.node_id for d in rig.config.drives] + [e.node_id for e in rig.config.encoders]
     return all(rig.recorder.count(ol.HEARTBEAT_BASE + n) >= count for n in nodes)
 

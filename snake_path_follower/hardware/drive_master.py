@@ -249,12 +249,12 @@ class DriveMaster:
     # from any of these states and closes.
     @property
     def configured(self):
-        """True from configure() until close(): the bus is open, the nodes configured."""
+        """Say whether the bus is open and the nodes configured (from configure on)."""
         return self.network is not None
 
     @property
     def active(self):
-        """True from activate() until deactivate() or close(): SYNC and control cycle run."""
+        """Say whether SYNC and the control cycle run (activate() until deactivate())."""
         return self._thread is not None
 
     def configure(self):
