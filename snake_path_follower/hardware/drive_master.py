@@ -249,7 +249,7 @@ class DriveMaster:
     # from any of these states and closes.
     @property
     def configured(self):
-        """Say whether the bus is open and the nodes configured (from configure on)."""
+        """Say whether the bus is open and the nodes are configured: from configure on."""
         return self.network is not None
 
     @property
