@@ -64,6 +64,9 @@ from std_srvs.srv import SetBool, Trigger
 
 NODE_NAME = 'hardware_bridge'
 UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active', 'finalized'
+TRANSITION_STATES = {'configure': 'configuring', 'activate': 'activating',
+                     'deactivate': 'deactivating', 'cleanup': 'cleaningup',
+                     'shutdown': 'shuttingdown'}  # lifecycle_msgs/State labels
 # What the bridge status says in each lifecycle state but active.
 STATE_MESSAGES = {
     UNCONFIGURED: 'unconfigured: CAN bus closed; configure, then activate',
@@ -206,13 +209,18 @@ class HardwareBridge(LifecycleNode):
         an ERROR (on_error then disables the drives and closes the bus: unconfigured).
         """
         self._transition_error = None
+        before = self._state
+        # While it runs, the transition state ('configuring', ...): not active, so commands
+        # are ignored and joint_states not published meanwhile.
+        self._state = TRANSITION_STATES[name]
         try:
-            detail = action()
+            detail = action(before)
         except (OSError, can.CanError) as error:
             self._transition_error = error
-            self.get_logger().error(f'{name} failed, still {self._state}: cannot open the CAN '
+            self._state = before
+            self.get_logger().error(f'{name} failed, still {before}: cannot open the CAN '
                                     f'bus: {error}' if name == 'configure' else
-                                    f'{name} failed, still {self._state}: {error}')
+                                    f'{name} failed, still {before}: {error}')
             if name == 'configure':
                 self.master.close()  # whatever was opened
             elif name == 'activate':
@@ -221,6 +229,7 @@ class HardwareBridge(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         except Exception as error:  # noqa: B902 - reported; on_error takes it from here
             self._transition_error = error
+            self._state = 'errorprocessing'
             self.get_logger().error(f'{name} failed: {error!r}')
             return TransitionCallbackReturn.ERROR
         self._state = goal
@@ -230,7 +239,7 @@ class HardwareBridge(LifecycleNode):
 
     def on_configure(self, state):
         """Open the bus and configure every node by SDO (nothing cyclic is sent)."""
-        def configure():
+        def configure(_before):
             self.master.configure()
             c = self.config
             configured = sum(n.configured for n in self.master.snapshot().nodes)
@@ -242,7 +251,7 @@ class HardwareBridge(LifecycleNode):
 
     def on_activate(self, state):
         """Start the nodes, the SYNC and the control cycle; enable the drives if auto_enable."""
-        def activate():
+        def activate(_before):
             self.master.activate()
             super(HardwareBridge, self).on_activate(state)  # joint_states publisher on
             if self.config.auto_enable:
@@ -254,7 +263,7 @@ class HardwareBridge(LifecycleNode):
 
     def on_deactivate(self, state):
         """Hold and disable every drive (SHUTDOWN); stop the SYNC and the control cycle."""
-        def deactivate():
+        def deactivate(_before):
             super(HardwareBridge, self).on_deactivate(state)
             self.master.deactivate()
             return 'drives disabled at their held targets, nothing sent'
@@ -262,15 +271,14 @@ class HardwareBridge(LifecycleNode):
 
     def on_cleanup(self, state):
         """Close the bus."""
-        def cleanup():
+        def cleanup(_before):
             self.master.close()
             return 'CAN bus closed'
         return self._transition('cleanup', cleanup, UNCONFIGURED)
 
     def on_shutdown(self, state):
         """From any state: drives disabled (SHUTDOWN sent if the bus is open), bus closed."""
-        def shutdown():
-            was = self._state
+        def shutdown(was):
             if was == ACTIVE:
                 super(HardwareBridge, self).on_deactivate(state)
             self.master.stop()  # logs 'shutdown: every drive sent SHUTDOWN' if configured
@@ -486,7 +494,8 @@ class HardwareBridge(LifecycleNode):
             level = DiagnosticStatus.WARN
         else:
             level = DiagnosticStatus.OK  # following commands, or idle without any
-        message = STATE_MESSAGES.get(lifecycle) or snapshot.hold_reason or 'following commands'
+        message = (STATE_MESSAGES.get(lifecycle, f'{lifecycle}: transition running')
+                   if lifecycle != ACTIVE else snapshot.hold_reason or 'following commands')
         if unhealthy and lifecycle == INACTIVE:
             message += '; ' + ', '.join(f'{n.name} {n.health}' for n in unhealthy[:4])
         if setpoints['clamped_recently']:
