@@ -69,7 +69,7 @@ hardware_bridge:
     drive_timeout: 0.08  # a drive whose TPDO is older than this is stale (s)
     command_timeout: 0.5  # no joint/feed command for this long: hold position (s)
     step_period: 0.2  # command period assumed until command stamps tell it (s)
-    auto_enable: false  # enable the drives at start-up without a service call
+    auto_enable: false  # enable the drives on activate (at start-up with autostart) without ~/enable
     sdo_timeout: 0.3  # SDO response timeout during configuration (s)
     drive_eds: ''  # EDS file of the drives, checked at start ("": the simulated drive's)
     encoder_eds: ''  # EDS file of the encoder modules, checked at start ("": simulated)
@@ -77,6 +77,7 @@ hardware_bridge:
     closed_loop_gain: 2.0  # closed loop: integral gain (1/s; time constant = 1/gain)
     closed_loop_max_correction: 0.1  # closed loop: bound of each pitch/yaw correction (rad)
     closed_loop_delay: 0.03  # closed loop: setpoint-to-encoder delay (drive lag + 1 SYNC, s)
+    autostart: true  # configure and activate at start; false: wait for `ros2 lifecycle set`
     zero_tolerance: 0.035  # ~/zero only when every joint's bending reads below this (rad)
     joint_states_period: 0.05  # s, period of joint_states
     diagnostics_period: 0.5  # s, diagnostics also go out at once on every change
