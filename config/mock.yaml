@@ -17,4 +17,4 @@
     udp_port: 43113  # another simulation beside this one needs another port
 hardware_bridge:
   ros__parameters:
-    auto_enable: true  # enable the drives on activate (at start-up with autostart) without ~/enable
+    auto_enable: true  # activate (at start with autostart) enables the drives, no ~/enable

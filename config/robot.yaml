@@ -69,7 +69,7 @@ hardware_bridge:
     drive_timeout: 0.08  # a drive whose TPDO is older than this is stale (s)
     command_timeout: 0.5  # no joint/feed command for this long: hold position (s)
     step_period: 0.2  # command period assumed until command stamps tell it (s)
-    auto_enable: false  # enable the drives on activate (at start-up with autostart) without ~/enable
+    auto_enable: false  # activate (at start with autostart) enables the drives, no ~/enable
     sdo_timeout: 0.3  # SDO response timeout during configuration (s)
     drive_eds: ''  # EDS file of the drives, checked at start ("": the simulated drive's)
     encoder_eds: ''  # EDS file of the encoder modules, checked at start ("": simulated)
