@@ -44,6 +44,7 @@ import time
 
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lifecycle_msgs.msg import Transition
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -64,6 +65,9 @@ from std_srvs.srv import SetBool, Trigger
 
 NODE_NAME = 'hardware_bridge'
 UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 'unconfigured', 'inactive', 'active', 'finalized'
+TRANSITION_LABELS = {value: name[len('TRANSITION_'):].lower() for name, value in
+                     vars(Transition).items() if name.startswith('TRANSITION_')
+                     and isinstance(value, int)}  # 3: 'activate'
 TRANSITION_STATES = {'configure': 'configuring', 'activate': 'activating',
                      'deactivate': 'deactivating', 'cleanup': 'cleaningup',
                      'shutdown': 'shuttingdown'}  # lifecycle_msgs/State labels
@@ -252,10 +256,11 @@ class HardwareBridge(LifecycleNode):
     def on_activate(self, state):
         """Start the nodes, the SYNC and the control cycle; enable the drives if auto_enable."""
         def activate(_before):
+            if self.config.auto_enable:
+                self.master.enable(True)  # the goal, before the first control cycle
             self.master.activate()
             super(HardwareBridge, self).on_activate(state)  # joint_states publisher on
             if self.config.auto_enable:
-                self.master.enable(True)
                 return 'NMT start, SYNC and control cycle running; auto_enable: enabling ' \
                     'the drives'
             return 'NMT start, SYNC and control cycle running; drives disabled until ~/enable'
@@ -305,11 +310,12 @@ class HardwareBridge(LifecycleNode):
         def checked(request, response):
             try:
                 return change_state(request, response)
-            except Exception as error:  # noqa: B902 - rclpy's RCLError: no such transition
+            except Exception:  # noqa: B902 - rclpy's RCLError: no such transition
                 response.success = False
-                transition = request.transition.label or request.transition.id
+                transition = request.transition.label or TRANSITION_LABELS.get(
+                    request.transition.id, request.transition.id)
                 self.get_logger().warning(f'transition {transition} refused: not possible '
-                                          f'from {self._state} ({error})')
+                                          f'from {self._state}')
                 return response
         return checked
 
