@@ -183,7 +183,7 @@ def test_a_configure_that_cannot_open_the_bus_fails_and_stays_unconfigured(ros):
                             timeout=30.0).success
         assert ros.call(GetState, '/hardware_bridge/get_state',
                         timeout=20.0).current_state.label == 'unconfigured'
-        assert "configure failed, still unconfigured: cannot open the CAN bus: cannot open " \
+        assert 'configure failed, still unconfigured: cannot open the CAN bus: cannot open ' \
             "socketcan channel 'can0'" in process.output(), process.output()
         assert process.alive()
         assert process.stop() == 0, process.output()
