@@ -178,6 +178,10 @@ def _socketcan_available():
 def test_a_configure_that_cannot_open_the_bus_fails_and_stays_unconfigured(ros):
     with NodeProcess('hardware_bridge', [installed_config('robot.yaml')],
                      {'autostart': False}) as process:
+        # Up and discovered (its status heard) before its services are called.
+        diagnostics = ros.record(DiagnosticArray, 'diagnostics')
+        wait_for(lambda: (_latest(diagnostics, BRIDGE) or {}).get('lifecycle_state') ==
+                 'unconfigured', 30.0, what=f'bridge unconfigured\n{process.output()}')
         request = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE))
         assert not ros.call(ChangeState, '/hardware_bridge/change_state', request,
                             timeout=30.0).success
