@@ -2,6 +2,7 @@
 
 import math
 import time
+import types
 import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -15,9 +16,9 @@ from ros_support import LATCHED_PATH, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core.scenarios import s_bend
-from snake_path_follower.nodes.conversions import joint_names
+from snake_path_follower.nodes.conversions import joint_names, stamp_seconds
 from snake_path_follower.nodes.planner import Planner
-from snake_path_follower.nodes.planner_session import PlannerConfig
+from snake_path_follower.nodes.planner_session import PlannerConfig, Stats
 from snake_path_follower.nodes.qos import VOLATILE_PATH
 from snake_path_follower.robot_description import DescriptionError
 from std_srvs.srv import Trigger
@@ -180,7 +181,7 @@ def test_s_bend_followed_to_done_matches_core_within_limits(ros):
                                atol=1e-9)
     assert rig.joints.last().name == joint_names(6)
     assert rig.feed.last().name == ['feed']
-    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in rig.joints.messages]
+    stamps = [stamp_seconds(m.header.stamp) for m in rig.joints.messages]
     assert all(b >= a for a, b in zip(stamps, stamps[1:])) and stamps[0] > 0
     assert status['name'] == 'planner: planner' and status['level'] == DiagnosticStatus.OK
     assert float(status['progress']) == pytest.approx(1.0, abs=1e-3)
@@ -549,3 +550,36 @@ def test_the_forecast_on_diagnostics_and_markers_and_infeasible_paths_rejected(r
     status = strict.wait_rejected(1)
     assert 'not followable' in status['last_rejected_path']
     assert status['message'] == 'idle' and len(strict.joints) == 0
+
+
+class _Logged:
+    """A stand-in for the node's logger: keeps what was logged as an error."""
+
+    def __init__(self):
+        self.errors = []
+
+    def error(self, message, **_):
+        self.errors.append(message)
+
+
+def test_an_unexpected_failure_is_logged_with_its_traceback():
+    logger = _Logged()
+    node = types.SimpleNamespace(get_logger=lambda: logger)
+
+    def failing():
+        raise RuntimeError('not the path')
+
+    try:
+        failing()
+    except RuntimeError as error:
+        Planner._on_path_error(node, error)
+    assert logger.errors[0].startswith('path thread: RuntimeError: not the path\n')
+    assert 'Traceback' in logger.errors[0] and 'in failing' in logger.errors[0]
+    # A failed step: logged once, with the session's traceback.
+    stats = Stats(error='step failed: RuntimeError: x', error_traceback='Traceback ...',
+                  errors=1)
+    node = types.SimpleNamespace(get_logger=lambda: logger, _session=types.SimpleNamespace(
+        stats=stats), _blocks_logged=0, _errors_logged=(None, 0))
+    Planner._log_stops(node)
+    Planner._log_stops(node)
+    assert logger.errors[1:] == ['step failed: RuntimeError: x\nTraceback ...']

@@ -37,6 +37,8 @@ follows the path by about one step's compute time.
 import functools
 import math
 import time
+import traceback
+from typing import Any
 
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -139,7 +141,7 @@ class Planner(Node):
 
     EXECUTOR_THREADS = 1  # every callback is short (see the module's docstring)
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('planner', **kwargs)
         # The robot: the same `robot.*` parameters, by the same rules, as the bridge's.
         self._description = declare_robot_description(self)
@@ -174,9 +176,11 @@ class Planner(Node):
         # Last of __init__'s subscriptions: the interlock is on before anything can move.
         self._robot = RobotLink(self, self._session, self._description)
         self._marker_version = None
-        self._marker_path = (None, [])  # the path's points and their marker points
+        # The path's points and their marker points.
+        self._marker_path: tuple[np.ndarray | None, list[Point]] = (None, [])
         self._diagnostics_sent = -math.inf
         self._blocks_logged = 0
+        self._errors_logged = (None, 0)  # (the session's Stats, its failed steps) logged
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
         config = self._session.config
@@ -186,7 +190,7 @@ class Planner(Node):
             f'every {config.step_period:.3f} s, paths in {config.frame_id!r}')
 
     @property
-    def session(self):
+    def session(self) -> PlannerSession:
         return self._session
 
     # ---------------------------------------------------------------- parameters
@@ -250,30 +254,36 @@ class Planner(Node):
             result = self._session.submit_path(points, emit=emit_first,
                                                newer_waiting=self._intake.newer_waiting)
         except Exception as error:  # noqa: B902 - a bad path must never stop the node
+            # Not the path's fault (submit_path says why a path is refused): a bug, so the
+            # traceback goes to the log (throttled, as paths may come at 10 Hz); diagnostics
+            # keep the one-line reason.
+            self.get_logger().error(f'path not usable, unexpected failure:\n{_traceback(error)}',
+                                    throttle_duration_sec=LOG_THROTTLE)
             result = self._session.reject(f'path not usable: {type(error).__name__}: {error}')
         self._robot.write_journal()
         self._report_path(result, len(points))
 
     def _on_path_error(self, error):
-        self.get_logger().error(f'path thread: {type(error).__name__}: {error}')
+        self.get_logger().error(f'path thread: {type(error).__name__}: {error}\n'
+                                f'{_traceback(error)}')
 
     def _report_path(self, result, poses):
         if result.accepted:
             status = self._session.status()
             # Throttled: online planners re-send paths often; diagnostics count every one.
             self.get_logger().info(
-                f'path of {poses} poses accepted ({status["path_length"]:.3f} m '
-                f'to follow), {status["state"]}', throttle_duration_sec=LOG_THROTTLE)
+                f'path of {poses} poses accepted ({status.path_length:.3f} m '
+                f'to follow), {status.state}', throttle_duration_sec=LOG_THROTTLE)
         elif result.superseded:
             self.get_logger().info(f'path of {poses} poses superseded by a newer one while '
                                    'it was checked', throttle_duration_sec=LOG_THROTTLE)
         else:
             self.get_logger().warning(f'path rejected: {result.reason}',
                                       throttle_duration_sec=LOG_THROTTLE)
-        self._log_block()
+        self._log_stops()
         self._publish_diagnostics()
 
-    def destroy_node(self):
+    def destroy_node(self) -> None:
         self._intake.stop()
         return super().destroy_node()
 
@@ -281,21 +291,25 @@ class Planner(Node):
         state = self._session.state
         command = self._session.step(emit=self._publish_command)
         if self._session.state != state:
-            self._log_block()
+            self._log_stops()
         self._robot.write_journal()  # after the command: off its way, the step still known
         if command is not None and (
                 self._session.state != state
                 or time.monotonic() - self._diagnostics_sent >= STEP_REPORT_PERIOD):
             self._publish_diagnostics()
 
-    def _log_block(self):
-        """Log each stop at a step that was not safe to take once, as an ERROR."""
+    def _log_stops(self):
+        """Log each stop at a step that was not safe to take, and each failed step, once."""
         stats = self._session.stats
         if stats.blocks > self._blocks_logged:
             self._blocks_logged = stats.blocks
             block = stats.block
             if block is not None:
                 self.get_logger().error(block.message)
+        logged_stats, logged = self._errors_logged
+        if stats.errors and (stats is not logged_stats or stats.errors > logged):
+            self._errors_logged = (stats, stats.errors)
+            self.get_logger().error(f'{stats.error}\n{stats.error_traceback}')
 
     def _publish_command(self, command):
         stamp = self.get_clock().now().to_msg()
@@ -320,24 +334,24 @@ class Planner(Node):
 
     def _publish_diagnostics(self):
         status = self._session.status()
-        stats = status['stats']
+        stats = status.stats
         rejected_last = stats.last_rejected_at > stats.last_accepted_at
         level = DiagnosticStatus.OK
         robot_level, robot_values = self._robot.report()
-        if status['state'] in (ERROR, BLOCKED) or robot_level == ROBOT_ERROR:
+        if status.state in (ERROR, BLOCKED) or robot_level == ROBOT_ERROR:
             level = DiagnosticStatus.ERROR
         elif (rejected_last or not stats.converged or stats.clamped_steps
               or robot_level == ROBOT_WARN):
             level = DiagnosticStatus.WARN
         values = {
-            'state': status['state'],
-            'paused_from': status['resume_state'],
-            'stop_reason': status['stop_reason'],
-            'progress': f'{status["progress"]:.4f}',
-            'tip_arc_length_m': f'{status["tip_arc_length"]:.6f}',
-            'path_length_m': f'{status["path_length"]:.6f}',
-            'feed_m': f'{status["feed"]:.6f}',
-            'feed_stroke_m': f'{status["stroke"]:.6f}',
+            'state': status.state,
+            'paused_from': status.resume_state,
+            'stop_reason': status.stop_reason,
+            'progress': f'{status.progress:.4f}',
+            'tip_arc_length_m': f'{status.tip_arc_length:.6f}',
+            'path_length_m': f'{status.path_length:.6f}',
+            'feed_m': f'{status.feed:.6f}',
+            'feed_stroke_m': f'{status.stroke:.6f}',
             'tip_deviation_m': f'{stats.tip_deviation:.6g}',
             'body_deviation_m': f'{stats.body_deviation:.6g}',
             'max_tip_deviation_m': f'{stats.max_tip_deviation:.6g}',
@@ -363,7 +377,7 @@ class Planner(Node):
             **robot_values,
             'blocks': str(stats.blocks),
         }
-        forecast = status['forecast']
+        forecast = status.forecast
         if forecast is not None:
             values.update({
                 'forecast': forecast.describe(),
@@ -390,7 +404,7 @@ class Planner(Node):
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status.append(DiagnosticStatus(
-            level=level, name=self._status_name, message=status['state'],
+            level=level, name=self._status_name, message=status.state,
             hardware_id=self.get_name(),  # the planner is software: no device, its node
             values=[KeyValue(key=k, value=v) for k, v in values.items()]))
         self._diagnostics_publisher.publish(msg)
@@ -403,17 +417,17 @@ class Planner(Node):
 
     def _publish_markers(self):
         status = self._session.status()
-        if status['version'] == self._marker_version:
+        if status.version == self._marker_version:
             return
-        self._marker_version = status['version']
+        self._marker_version = status.version
         header_stamp = self.get_clock().now().to_msg()
         frame = self._session.config.frame_id
         markers = MarkerArray()
         followable, blocked = _forecast_points(status)
         specs = (
-            ('path', Marker.LINE_STRIP, status['path_points'], 0.003, (0.2, 0.6, 1.0, 0.8)),
-            ('body', Marker.LINE_STRIP, status['body_points'], 0.012, (1.0, 0.55, 0.1, 1.0)),
-            ('joints', Marker.SPHERE_LIST, status['body_points'], 0.025, (0.9, 0.1, 0.1, 1.0)),
+            ('path', Marker.LINE_STRIP, status.path_points, 0.003, (0.2, 0.6, 1.0, 0.8)),
+            ('body', Marker.LINE_STRIP, status.body_points, 0.012, (1.0, 0.55, 0.1, 1.0)),
+            ('joints', Marker.SPHERE_LIST, status.body_points, 0.025, (0.9, 0.1, 0.1, 1.0)),
             # The preview: the part that can be followed (green), the first blocked point (red).
             ('forecast_followable', Marker.LINE_STRIP, followable, 0.006, (0.1, 0.8, 0.2, 0.9)),
             ('forecast_blocked', Marker.SPHERE_LIST, blocked, 0.03, (1.0, 0.0, 0.0, 1.0)),
@@ -441,9 +455,14 @@ def _degrees(limits):
         f'{math.degrees(v):.2f}' for v in limits) + ']'
 
 
+def _traceback(error):
+    """Return the traceback of an exception caught elsewhere, as the interpreter prints it."""
+    return ''.join(traceback.format_exception(type(error), error, error.__traceback__))
+
+
 def _forecast_points(status):
     """Return (the followable part of the path, [the first blocked point]) of the forecast."""
-    forecast, path = status['forecast'], status['path_points']
+    forecast, path = status.forecast, status.path_points
     if forecast is None or len(path) < 2:
         return path[:0], path[:0]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
@@ -462,7 +481,7 @@ def _names(n_sections):
     return tuple(joint_names(n_sections))
 
 
-def main(args=None):
+def main(args: list[str] | None = None) -> int:
     return run_node(Planner, 'planner', args, start_errors={
         (ConfigError, DescriptionError, *PARAMETER_ERRORS): 'invalid parameters'})
 

@@ -17,19 +17,21 @@ journal and, once the robot reports a pose that matches it, comes up paused at t
 import math
 import threading
 import time
+from typing import Any, Callable
 
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from snake_path_follower import supervision
 from snake_path_follower.journal import default_path, Journal, JournalError
-from snake_path_follower.nodes.planner_session import IDLE
+from snake_path_follower.nodes.planner_session import IDLE, MOVING, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION, TOPIC
+from snake_path_follower.robot_description import RobotDescription
 from snake_path_follower.supervision import Pose, RobotWatch
 from std_msgs.msg import String
 
 CHECK_PERIOD = 0.1  # s between judgements besides every joint_states
-MOVING = ('following', 'retracting')
 
 
 def _range(low, high):
@@ -59,7 +61,8 @@ PARAMETERS = {
 class RobotLink:
     """Watches the robot for the planner node and keeps its journal."""
 
-    def __init__(self, node, session, description, clock=time.monotonic):
+    def __init__(self, node: Node, session: PlannerSession, description: RobotDescription,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         """Declare the parameters and, with require_robot, subscribe and read the journal."""
         self._node = node
         self._session = session
@@ -77,7 +80,7 @@ class RobotLink:
         self.journal_note = ''  # what became of the journal found at start (kept for reports)
         self._pending = None  # a journal record waiting for the robot's pose
         self._deferred = None  # (path message, handler) that came while one was pending
-        self._written_version = None
+        self._written_version: int | None = None
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
         self._rewind_tried = None
@@ -117,7 +120,7 @@ class RobotLink:
                                'waiting for the robot to compare')
         self._node.get_logger().info(f'journal {self.journal.path}: {self.journal_status}')
 
-    def defer_path(self, msg, handler):
+    def defer_path(self, msg: Any, handler: Callable[[Any], None]) -> bool:
         """
         Keep a path that comes while a journal waits for the robot; True when kept.
 
@@ -225,7 +228,7 @@ class RobotLink:
                 f'on the motion: {message}')
         return success
 
-    def write_journal(self):
+    def write_journal(self) -> None:
         """Write the journal when the session changed (before a command goes out, too)."""
         if self.journal is None or self._pending is not None:
             return
@@ -264,9 +267,9 @@ class RobotLink:
     def _check(self):
         status = self._session.status()
         now = self._clock()
-        if status['state'] in MOVING:
+        if status.state in MOVING:
             self._last_motion = now
-        at_rest = status['state'] not in MOVING and now - self._last_motion >= \
+        at_rest = status.state not in MOVING and now - self._last_motion >= \
             supervision.SETTLE_TIME
         if self._pending is not None:
             if self.watch.description_problem != '' or not self.watch.fresh():
@@ -274,15 +277,15 @@ class RobotLink:
                 return
             self._try_restore()
             status = self._session.status()
-        planned = Pose(status['pitch'], status['yaw'], status['feed'])
+        planned = Pose(status.pitch, status.yaw, status.feed)
         config = self._session.config
         allowance = self.watch.feed_tolerance + config.feed_step * max(
             supervision.FOLLOW_STEPS, supervision.FOLLOW_TIME / config.step_period)
         verdict = self.watch.verdict(planned, check_pose=at_rest, follow_allowance=allowance)
-        if (at_rest and verdict.level == supervision.ERROR and status['held']
+        if (at_rest and verdict.level == supervision.ERROR and status.held
                 and self.watch.fresh() and self._rewind()):
             status = self._session.status()
-            planned = Pose(status['pitch'], status['yaw'], status['feed'])
+            planned = Pose(status.pitch, status.yaw, status.feed)
             verdict = self.watch.verdict(planned, check_pose=at_rest,
                                          follow_allowance=allowance)
         self._apply(verdict)
@@ -316,7 +319,7 @@ class RobotLink:
 
     # ---------------------------------------------------------------- reports
 
-    def report(self):
+    def report(self) -> tuple[str, dict[str, str]]:
         """(level, values) for the planner's diagnostics."""
         if not self.enabled:
             return supervision.OK, {'robot': 'not watched (require_robot false)',

@@ -18,7 +18,8 @@ States:
                 the corridor (core/safety.py): holding the last safe arrangement (commands
                 keep coming, velocity 0); `block` says where and why. Retract, or send a
                 path that can be joined at the tip.
-    error       a step failed unexpectedly; nothing is commanded (retract or reset)
+    error       a step failed unexpectedly; nothing is commanded (retract or reset);
+                `stats.error` says what failed, `stats.error_traceback` where
 
 Interlock (`interlock(reason)`, set by the planner node from `supervision.RobotWatch`): while
 the robot is not known to be there and agreeing, nothing is commanded at all; a motion pauses
@@ -30,17 +31,28 @@ adopted. So no command breaks a joint limit, jumps beyond the speed bounds or le
 corridor, whatever the path: on a path the snake cannot follow it stops, it does not improvise.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 import math
 import threading
 import time
+import traceback
+from typing import Any, Callable
 
 import numpy as np
+import numpy.typing as npt
 
-from snake_path_follower.core import PathError, PathFollower, SnakeModel, TargetPath
+from snake_path_follower.core import Arrangement, PathError, PathFollower, SnakeModel, TargetPath
 from snake_path_follower.core import preview, safety
+from snake_path_follower.core.follower import INTERPOLATIONS
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone  # noqa: F401
-from snake_path_follower.robot_description import planning_problems
+from snake_path_follower.robot_description import (
+    body_length, ConfigError, effective_stroke, planning_problems)
+
+# (pitch, yaw, feed) of a command: rad (n,), rad (n,), m.
+Pose = tuple[np.ndarray, np.ndarray, float]
+# What a service answers: (success, message).
+Outcome = tuple[bool, str]
 
 IDLE = 'idle'
 FOLLOWING = 'following'
@@ -52,7 +64,6 @@ ERROR = 'error'
 # States in which the body moves from one step to the next.
 MOVING = (FOLLOWING, RETRACTING)
 
-INTERPOLATIONS = ('triangle', 'proportional')
 INFEASIBLE_PATH = ('follow', 'reject')
 # Below this feed (m) the body counts as retracted (a reset then commands no jump).
 RETRACTED_FEED = 1e-6
@@ -61,10 +72,6 @@ RETRACTED_FEED = 1e-6
 DEFAULT_MAX_PATH_POSES = 100_000
 # Angles within this of the limit count as on the limit (rounding of the core's geometry).
 LIMIT_SLACK = 1e-9
-
-
-class ConfigError(ValueError):
-    """A planner configuration that cannot be used; the message says why."""
 
 
 @dataclass(frozen=True)
@@ -101,10 +108,10 @@ class PlannerConfig:
     TIMING = ('step_period',)
 
     @classmethod
-    def names(cls):
+    def names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
 
-    def updated(self, values):
+    def updated(self, values: dict[str, Any]) -> 'PlannerConfig':
         """Return a copy with `values` (name -> value) applied, converted to the field types."""
         converted = {}
         for name, value in values.items():
@@ -116,15 +123,16 @@ class PlannerConfig:
         return replace(self, **converted)
 
     @property
-    def total_length(self):
-        return float(sum(self.link_lengths))
+    def total_length(self) -> float:
+        """Return the body length in m, by the robot description's rule."""
+        return body_length(self.link_lengths)
 
     @property
-    def stroke(self):
+    def stroke(self) -> float:
         """Return the feed stroke in m (0 in the parameter means the total body length)."""
-        return self.feed_stroke if self.feed_stroke > 0.0 else self.total_length
+        return effective_stroke(self.link_lengths, self.feed_stroke)
 
-    def problems(self):
+    def problems(self) -> list[str]:
         """Every reason why this configuration cannot be used (empty when it can)."""
         # The robot's entries by the robot description's own rules (one set for every node).
         found = planning_problems(self.link_lengths, self.joint_limits, self.feed_stroke)
@@ -168,12 +176,12 @@ class PlannerConfig:
                 found.append(f'{name} must be in (0, {high:g}] {unit}, got {value}')
         return found
 
-    def limit_array(self):
+    def limit_array(self) -> np.ndarray:
         """Return the cone limit of every joint (n,), rad (one value spread over all)."""
         return np.broadcast_to(np.asarray(self.joint_limits, dtype=float),
                                (len(self.link_lengths),)).copy()
 
-    def safety_limits(self):
+    def safety_limits(self) -> safety.SafetyLimits:
         """Return the bounds of one step (core.safety.SafetyLimits) of this configuration."""
         return safety.SafetyLimits.from_speeds(
             self.limit_array(),
@@ -182,7 +190,7 @@ class PlannerConfig:
             max_tip_deviation=self.max_tip_deviation,
             max_body_deviation=self.max_body_deviation)
 
-    def check(self):
+    def check(self) -> 'PlannerConfig':
         """Raise ConfigError with every problem, or return self."""
         found = self.problems()
         if found:
@@ -209,7 +217,7 @@ class SubmitResult:
     accepted: bool
     reason: str = ''
     # The first step's command when the path started a motion (publish it right away).
-    command: Command = None
+    command: Command | None = None
     # Not taken up because a newer path came (neither accepted nor rejected).
     superseded: bool = False
 
@@ -226,6 +234,57 @@ class Block:
     joint_limit: float        # rad
     while_state: str          # following or retracting
     message: str
+
+
+@dataclass(frozen=True)
+class SessionStatus:
+    """A consistent view of the session for diagnostics and markers (`PlannerSession.status`)."""
+
+    state: str
+    resume_state: str         # the motion a pause goes back to ('' unless paused)
+    stop_reason: str
+    progress: float           # tip arc length over path length, 0..1
+    tip_arc_length: float     # m along the path
+    path_length: float        # m (0 without a path)
+    feed: float               # of the last command, m
+    stroke: float             # m
+    stats: 'Stats'            # a copy
+    path_points: np.ndarray   # (N, 3) m, empty without a path
+    body_points: np.ndarray   # (n + 1, 3) m, a copy
+    pitch: np.ndarray         # of the last command, rad, a copy
+    yaw: np.ndarray           # of the last command, rad, a copy
+    version: int              # changes whenever anything above does
+    interlock: str            # why nothing is commanded ('' when nothing holds it)
+    held: bool                # paused by the interlock, not by the operator
+    forecast: preview.Forecast | None  # dry run of the path, None until it is in
+
+
+@dataclass(frozen=True)
+class MotionSnapshot:
+    """The motion a new path is joined onto, read under the lock and used without it."""
+
+    version: int
+    state: str
+    resume_state: str
+    path: TargetPath | None          # being followed
+    tip: np.ndarray           # (3,) m, a copy
+    follower: PathFollower | None    # a copy of the session's
+    tip_arc_length: float
+    feed: float
+    body: safety.Body         # of the last command
+
+
+NEW = 'new'
+SPLICE = 'splice'
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How a new path joins the motion: from the entry point (`NEW`) or at the tip (`SPLICE`)."""
+
+    kind: str
+    path: TargetPath          # to follow from now on
+    follower: PathFollower    # on that path
 
 
 @dataclass
@@ -255,14 +314,17 @@ class Stats:
     last_rejected_at: float = field(default=-math.inf)
     last_accepted_at: float = field(default=-math.inf)
     error: str = ''
+    error_traceback: str = ''  # of the last failed step, for the log (error: for diagnostics)
+    errors: int = 0  # failed steps
     blocks: int = 0
-    block: Block = None
+    block: Block | None = None
 
 
 class PlannerSession:
     """Thread-safe path following session: state machine around one core PathFollower."""
 
-    def __init__(self, config, clock=time.perf_counter):
+    def __init__(self, config: PlannerConfig,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
         self._clock = clock
         # Re-entrant: an emit callback (lock held) may read the session, e.g. for the journal.
         self._lock = threading.RLock()
@@ -290,14 +352,14 @@ class PlannerSession:
                           feed_stroke=config.stroke)
 
     @property
-    def config(self):
+    def config(self) -> PlannerConfig:
         return self._config
 
     @property
-    def n_sections(self):
+    def n_sections(self) -> int:
         return len(self._config.link_lengths)
 
-    def reconfigure(self, config):
+    def reconfigure(self, config: PlannerConfig) -> str:
         """Use `config` from now on; return '' or the reason it was refused."""
         found = config.problems()
         if found:
@@ -333,7 +395,7 @@ class PlannerSession:
         self._body = np.asarray(self._model.straight_points(0.0), dtype=float)
         self._tip_arc_length = 0.0
 
-    def warm_up(self):
+    def warm_up(self) -> None:
         """
         Run a short path through a throwaway session, so the first real path starts fast.
 
@@ -353,7 +415,9 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- paths
 
-    def submit_path(self, points, emit=None, newer_waiting=None):
+    def submit_path(self, points: np.ndarray | Sequence[Sequence[float]],
+                    emit: Callable[[Command], None] | None = None,
+                    newer_waiting: Callable[[], bool] | None = None) -> SubmitResult:
         """
         Validate, resample and join a new path (N x 3 m); SubmitResult says what happened.
 
@@ -390,7 +454,7 @@ class PlannerSession:
                     return self._reject(f'path not followable (infeasible_path: reject): '
                                         f'{forecast.describe()}')
             with self._lock:
-                if self._version == snapshot['version']:
+                if self._version == snapshot.version:
                     result = self._hand_over(plan, emit)
                     break
         else:
@@ -425,16 +489,16 @@ class PlannerSession:
 
     def _preview(self, plan, snapshot, config, cancelled=None):
         """Return the core.preview Forecast of following a joined path from the snapshot."""
-        start_arc = 0.0 if plan['kind'] == 'new' else snapshot['tip_arc_length']
-        return preview.preview(plan['follower'], config.safety_limits(), config.limit_array(),
-                               snapshot['body'], config.feed_step, cancelled=cancelled,
+        start_arc = 0.0 if plan.kind == NEW else snapshot.tip_arc_length
+        return preview.preview(plan.follower, config.safety_limits(), config.limit_array(),
+                               snapshot.body, config.feed_step, cancelled=cancelled,
                                start_arc=start_arc)
 
-    def reject(self, reason):
+    def reject(self, reason: str) -> SubmitResult:
         """Record a path refused before it reached the session (e.g. a wrong frame)."""
         return self._reject(reason)
 
-    def supersede(self):
+    def supersede(self) -> SubmitResult:
         """Record a path dropped for a newer one before it was taken up."""
         with self._lock:
             self.stats.paths_superseded += 1
@@ -448,26 +512,26 @@ class PlannerSession:
         return SubmitResult(False, reason)
 
     def _snapshot(self):
-        return {
-            'version': self._version, 'state': self._state, 'resume': self._resume_state,
-            'path': self._path, 'tip': self._body[-1].copy(),
+        """Return the MotionSnapshot a new path is joined onto (lock held)."""
+        return MotionSnapshot(
+            version=self._version, state=self._state, resume_state=self._resume_state,
+            path=self._path, tip=self._body[-1].copy(),
             # O(1), and replace_path on the copy builds its own working path.
-            'follower': self._follower.copy() if self._follower is not None else None,
-            'tip_arc_length': self._tip_arc_length, 'feed': self._feed,
-            'body': preview.body_of(self._pitch, self._yaw, self._body),
-        }
+            follower=self._follower.copy() if self._follower is not None else None,
+            tip_arc_length=self._tip_arc_length, feed=self._feed,
+            body=preview.body_of(self._pitch, self._yaw, self._body))
 
     def _join(self, snapshot, path, config):
         """Work out how `path` joins the current motion; raise PathError if it cannot."""
-        state = snapshot['state']
-        if state == RETRACTING or (state == PAUSED and snapshot['resume'] == RETRACTING):
+        state = snapshot.state
+        if state == RETRACTING or (state == PAUSED and snapshot.resume_state == RETRACTING):
             raise PathError('the planner is retracting; send the path once it is idle')
         if state == ERROR:
             raise PathError(f'the planner is in error ({self.stats.error}); '
                             'retract or reset first')
-        if state == DONE and snapshot['feed'] >= self._model_stroke() - 1e-9:
+        if state == DONE and snapshot.feed >= self._model_stroke() - 1e-9:
             raise PathError('the feed stroke is used up; retract before following a new path')
-        tip = snapshot['tip']
+        tip = snapshot.tip
         arc, distance = path.nearest(tip)
         if distance > config.path_tolerance:
             where = 'entry point' if state == IDLE else 'tip'
@@ -486,12 +550,11 @@ class PlannerSession:
                 tolerance=config.iteration_tolerance, max_iterations=config.max_iterations,
                 tip_tolerance=config.max_tip_deviation,
                 body_tolerance=config.max_body_deviation)
-            return {'kind': 'new', 'path': joined, 'follower': follower}
-        joined = snapshot['path'].splice(path, snapshot['tip_arc_length'],
-                                         config.path_tolerance)
-        follower = snapshot['follower']
+            return Plan(NEW, joined, follower)
+        joined = snapshot.path.splice(path, snapshot.tip_arc_length, config.path_tolerance)
+        follower = snapshot.follower
         follower.replace_path(joined)  # the expensive part, on the copy, without the lock
-        return {'kind': 'splice', 'path': joined, 'follower': follower}
+        return Plan(SPLICE, joined, follower)
 
     @staticmethod
     def _path_from(path, arc, distance):
@@ -508,17 +571,17 @@ class PlannerSession:
 
     def _hand_over(self, plan, emit):
         """Install a joined path (lock held); start moving from idle or done."""
-        self._follower = plan['follower']
-        if plan['kind'] == 'new':
+        self._follower = plan.follower
+        if plan.kind == NEW:
             self._tip_arc_length = 0.0
-        self._path = plan['path']
+        self._path = plan.path
         self._version += 1
         self._generation += 1
         self._forecast = None  # until the preview of this path is in
         self.stats.paths_accepted += 1
         self.stats.last_accepted_at = self._clock()
         command = None
-        nothing_ahead = plan['path'].length - self._tip_arc_length < 1e-9
+        nothing_ahead = plan.path.length - self._tip_arc_length < 1e-9
         starts = self._state in (IDLE, BLOCKED) or (self._state == DONE and not nothing_ahead)
         if self._interlock and starts:
             self._state, self._resume_state, self._held = PAUSED, FOLLOWING, True
@@ -534,7 +597,7 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- stepping
 
-    def step(self, emit=None):
+    def step(self, emit: Callable[[Command], None] | None = None) -> Command | None:
         """
         Run one step of the current motion; return the Command to publish, or None.
 
@@ -565,6 +628,8 @@ class PlannerSession:
         except Exception as error:  # noqa: B902 - any failure stops the motion, not the node
             self._state = ERROR
             self.stats.error = f'step failed: {type(error).__name__}: {error}'
+            self.stats.error_traceback = traceback.format_exc()
+            self.stats.errors += 1
             self._version += 1
             return None
         if violation is not None:
@@ -673,7 +738,7 @@ class PlannerSession:
 
     # ---------------------------------------------------------------- services
 
-    def pause(self):
+    def pause(self) -> Outcome:
         """Hold the current command; (success, message)."""
         with self._lock:
             if self._state in (FOLLOWING, RETRACTING):
@@ -686,7 +751,7 @@ class PlannerSession:
                 return True, 'already paused'
             return False, f'nothing to pause: state is {self._state}'
 
-    def resume(self):
+    def resume(self) -> Outcome:
         """Go on with the paused motion; (success, message)."""
         with self._lock:
             if self._interlock:
@@ -703,7 +768,7 @@ class PlannerSession:
                                'a path that can be joined at the tip')
             return False, f'nothing to resume: state is {self._state}'
 
-    def retract(self):
+    def retract(self) -> Outcome:
         """Feed back along the traversed path to the entry point; (success, message)."""
         with self._lock:
             if self._state == IDLE:
@@ -719,7 +784,7 @@ class PlannerSession:
             self._version += 1
             return True, 'retracting along the traversed path'
 
-    def reset(self):
+    def reset(self) -> Outcome:
         """Forget the path and the reports; only with the body retracted (no jump)."""
         with self._lock:
             if self._feed > RETRACTED_FEED:
@@ -740,40 +805,40 @@ class PlannerSession:
     # ---------------------------------------------------------------- reports
 
     @property
-    def state(self):
+    def state(self) -> str:
         return self._state
 
-    def status(self):
-        """Return a consistent snapshot of the state and figures for diagnostics and markers."""
+    def status(self) -> SessionStatus:
+        """Return a consistent SessionStatus of the state and figures (diagnostics, markers)."""
         with self._lock:
             stats = replace(self.stats)
             path_length = self._path.length if self._path is not None else 0.0
             progress = (min(1.0, self._tip_arc_length / path_length)
                         if path_length > 0.0 else 0.0)
-            return {
-                'state': self._state,
-                'resume_state': self._resume_state if self._state == PAUSED else '',
-                'stop_reason': self._stop_reason,
-                'progress': progress,
-                'tip_arc_length': self._tip_arc_length,
-                'path_length': path_length,
-                'feed': self._feed,
-                'stroke': self._config.stroke,
-                'stats': stats,
-                'path_points': (np.asarray(self._path.points)
-                                if self._path is not None else np.zeros((0, 3))),
-                'body_points': self._body.copy(),
-                'pitch': self._pitch.copy(),
-                'yaw': self._yaw.copy(),
-                'version': self._version,
-                'interlock': self._interlock,
-                'held': self._held,
-                'forecast': self._forecast,
-            }
+            return SessionStatus(
+                state=self._state,
+                resume_state=self._resume_state if self._state == PAUSED else '',
+                stop_reason=self._stop_reason,
+                progress=progress,
+                tip_arc_length=self._tip_arc_length,
+                path_length=path_length,
+                feed=self._feed,
+                stroke=self._config.stroke,
+                stats=stats,
+                path_points=(np.asarray(self._path.points)
+                             if self._path is not None else np.zeros((0, 3))),
+                body_points=self._body.copy(),
+                pitch=self._pitch.copy(),
+                yaw=self._yaw.copy(),
+                version=self._version,
+                interlock=self._interlock,
+                held=self._held,
+                forecast=self._forecast,
+            )
 
     # ---------------------------------------------------------------- interlock
 
-    def interlock(self, reason):
+    def interlock(self, reason: str) -> bool:
         """
         Command nothing while `reason` is set (the robot is not known to be there); '' lifts it.
 
@@ -791,7 +856,7 @@ class PlannerSession:
             self._version += 1
             return True
 
-    def planned_pose(self):
+    def planned_pose(self) -> Pose:
         """Return the pose of the last command, (pitch, yaw, feed): where the robot should be."""
         with self._lock:
             return self._pitch.copy(), self._yaw.copy(), self._feed
@@ -802,7 +867,7 @@ class PlannerSession:
     JOURNAL_PLANNING = ('feed_step', 'sampling_interval', 'interpolation', 'use_joint_limits',
                         'iteration_tolerance', 'max_iterations')
 
-    def journal_record(self):
+    def journal_record(self) -> tuple[dict[str, Any], int]:
         """Return what a restart needs to go on (plain JSON values) and its version."""
         with self._lock:
             config = self._config
@@ -819,7 +884,8 @@ class PlannerSession:
                 'planning': {name: getattr(config, name) for name in self.JOURNAL_PLANNING},
             }, self._version
 
-    def replay(self, record, feed=None):
+    def replay(self, record: dict[str, Any], feed: float | None = None
+               ) -> tuple[PathFollower, TargetPath, Arrangement]:
         """
         Rebuild the motion of a journal record: (follower, path, arrangement) at a feed.
 
@@ -853,17 +919,18 @@ class PlannerSession:
                                             target - arrangement.base_displacement))
         return follower, path, arrangement
 
-    def replayed_pose(self, arrangement):
+    def replayed_pose(self, arrangement: Arrangement) -> Pose:
         """Return the command pose (pitch, yaw, feed) of a replayed arrangement."""
         return self.held_pose(arrangement.pitch, arrangement.yaw,
                               arrangement.base_displacement)
 
-    def held_pose(self, pitch, yaw, feed):
+    def held_pose(self, pitch: npt.ArrayLike, yaw: npt.ArrayLike, feed: float) -> Pose:
         """Return (pitch, yaw, feed) as a command may hold it: within the limits and stroke."""
         pitch, yaw, _ = clamp_to_cone(pitch, yaw, np.asarray(self._config.joint_limits))
         return pitch, yaw, float(np.clip(feed, 0.0, self._config.stroke))
 
-    def restore(self, record, follower, path, arrangement, pose=None):
+    def restore(self, record: dict[str, Any], follower: PathFollower, path: TargetPath,
+                arrangement: Arrangement, pose: Pose | None = None) -> Outcome:
         """
         Take over a replayed journal motion (state idle only): paused at the recorded pose.
 
@@ -876,7 +943,8 @@ class PlannerSession:
                 return False, f'not restored: the planner is {self._state}'
             return self._take_over(record, follower, path, arrangement, pose)
 
-    def rewind(self, record, follower, path, arrangement, pose):
+    def rewind(self, record: dict[str, Any], follower: PathFollower, path: TargetPath,
+               arrangement: Arrangement, pose: Pose) -> Outcome:
         """
         Hold a motion paused by the interlock at the robot's pose, behind the commanded one.
 
