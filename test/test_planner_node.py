@@ -579,7 +579,7 @@ def test_an_unexpected_failure_is_logged_with_its_traceback():
     stats = Stats(error='step failed: RuntimeError: x', error_traceback='Traceback ...',
                   errors=1)
     node = types.SimpleNamespace(get_logger=lambda: logger, _session=types.SimpleNamespace(
-        stats=stats), _blocks_logged=0, _errors_logged=(None, 0))
+        stats=stats), _blocks_logged=(None, 0), _errors_logged=(None, 0))
     Planner._log_stops(node)
     Planner._log_stops(node)
     assert logger.errors[1:] == ['step failed: RuntimeError: x\nTraceback ...']
