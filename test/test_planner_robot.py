@@ -250,9 +250,11 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
             reports = [(round(stamp(m) - restarted, 3), round(m.position[-1], 4))
                        for m in stamped_after(rig.states, restarted)
                        if math.isfinite(m.position[-1])]
+            # (None before it, when this test discovered the new bridge after the planner
+            # did: then its first report, a step or so into the motion, is the nearest.)
             before = [feed_m for at, feed_m in reports if at < stamp(resumed[0]) - restarted]
-            assert before, reports
-            stood = before[-1]
+            assert reports, 'no joint_states from the new bridge'
+            stood = before[-1] if before else reports[0][1]
             # On from the robot's pose, behind the last command.
             assert last_command - feed[0] > 0.005, (feed[:3], last_command)
             assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood, reports[:8])
