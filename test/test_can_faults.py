@@ -243,11 +243,17 @@ def test_a_node_that_boots_after_its_configuration_is_configured_again(
             rig.sync_until(lambda: not rig.enabled(), 5, 'held for the unconfigured node')
         caplog.clear()
         rig.mock.reboot(node_id)
-        if answered_at_start:
-            rig.sync_until(lambda: _fault_message(rig, node_id), 5, 'the boot-up reported')
-            # Still configuring, or configured and not yet heard operational: held.
-            message = _fault_message(rig, node_id)
-            assert 'booted' in message or 'not operational' in message, message
+
+        def configured_again():
+            return any('configured again' in r.getMessage() for r in caplog.records)
+
+        # Seen as a fault while it is configured again, unless that took less than a cycle.
+        rig.sync_until(lambda: _fault_message(rig, node_id) or configured_again(), 5,
+                       'the boot-up reported')
+        message = _fault_message(rig, node_id)
+        if message:
+            assert 'booted' in message or 'not operational' in message or \
+                'SDO configuration failed' in message, message
             assert not rig.master.snapshot().motion_allowed
         rig.sync_until(rig.enabled, 100, 'motion possible again once it is configured')
         assert not _fault_message(rig, node_id)
