@@ -9,10 +9,14 @@ the test sends the SYNCs) except where the master's own SYNC is the subject.
 
 import logging
 
+from can.interfaces.virtual import VirtualBus
 from can_rig import Rig, SteppedRig
+import numpy as np
 import pytest
 from ros_support import wait_for
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.drive_master import DriveMaster
+from snake_path_follower.hardware.setpoints import SetpointGenerator
 
 
 @pytest.fixture
@@ -138,3 +142,39 @@ def test_stop_sends_shutdown_to_every_drive_from_inactive_and_active(stepped, ca
         wait_for(lambda: all(rig.mock.drive_state(d.node_id) == ol.READY_TO_SWITCH_ON
                              for d in rig.config.drives), 5.0,
                  what='every drive READY TO SWITCH ON')
+
+
+def test_a_new_master_moves_nothing_a_dead_master_left_enabled_until_it_commands(stepped):
+    # A master SIGKILLed mid-motion says nothing: its drives stay OPERATION ENABLED (and NMT
+    # operational) with the last target it sent, ahead of where they lag. When the next
+    # master starts the SYNC, a drive would go on towards that target before the new master's
+    # first RPDO can act (a synchronous RPDO acts at the next SYNC).
+    rig = stepped
+    rig.master.start()
+    rig.enable()
+    for k in range(30):  # the feed as fast as it may go: its drive lags its target
+        if k % 5 == 0:
+            rig.generator.command_feed(0.2, 0.15, now=rig.sim())
+        rig.sync()
+    target = _rpdos(rig)[-1][2]
+    assert abs(target - rig.mock.positions[-1]) > 100, (target, rig.mock.positions[-1])
+    rig.bus.shutdown()  # the master's process is gone: not one more frame from it
+    rig.master._stop.set()
+    stood = rig.mock.positions.copy()
+
+    since = len(rig.recorder.every())
+    rig.bus = VirtualBus(channel=rig.channel)
+    rig.generator = SetpointGenerator(rig.config)
+    rig.master = DriveMaster(rig.config, rig.generator, bus=rig.bus, clock=rig.sim,
+                             sync_producer=False)
+    rig.master.start()
+    # Nothing moves (by less than a count: the lag's last fraction towards a whole count).
+    rig.sync(5)
+    assert np.abs(rig.mock.positions - stood).max() < 1.0, rig.mock.positions - stood
+    rig.enable()
+    rig.sync(5)
+    assert np.abs(rig.mock.positions - stood).max() < 1.0, rig.mock.positions - stood
+    # Every target the new master sent is where its drive stood.
+    for node_id, _, sent in _rpdos(rig, since=since):
+        index = [d.node_id for d in rig.config.drives].index(node_id)
+        assert abs(sent - stood[index]) < 1.0, (node_id, sent, stood[index])

@@ -574,6 +574,11 @@ class DriveMaster:
     def _configure_drive(self, node, drive):
         c = self.config
         sdo = node.sdo
+        # A drive that a master left OPERATION ENABLED (one SIGKILLed mid-motion) still
+        # holds that master's last target, ahead of where it lags, and would go on towards it
+        # at the first SYNC, before this master's first RPDO acts: make it the drive's own
+        # position. Only this master's commands move a drive.
+        sdo[ol.TARGET_POSITION].raw = sdo[ol.POSITION_ACTUAL_VALUE].raw
         sdo[ol.HEARTBEAT_PRODUCER_TIME].raw = int(round(c.heartbeat_period * 1000))
         self._write_pdo(node, ol.RPDO1_COMMUNICATION, ol.RPDO1_MAPPING, drive.rpdo_cob_id,
                         ol.TRANSMISSION_SYNC, ol.DRIVE_RPDO_MAPPING)
