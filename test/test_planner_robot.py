@@ -24,16 +24,18 @@ import threading
 import time
 import uuid
 
+import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Path
 import numpy as np
 import pytest
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
+from snake_path_follower.hardware.object_layout import DRIVE_TPDO
 from snake_path_follower.nodes.conversions import interleave
 from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
-from snake_path_follower.robot_description import RobotDescription
+from snake_path_follower.robot_description import from_params_files, RobotDescription
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from test_planner_node import path_msg, s_bend_points
@@ -210,15 +212,18 @@ def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
         assert 'robot reports and agrees: commanding again' in planner.output()
 
 
-# Known open defect, kept visible rather than hidden: in about a third of the runs on the
-# 2-core machine, the restarted bridge reports the feed 0.15-0.32 m beyond anything the planner
-# ever commanded (or the drive really moves there), and the planner then stays paused because
-# the robot does not agree. The planner's part (pause, silence, no jump, resume only on
-# agreement) holds in every run; the bridge side is not explained yet.
-@pytest.mark.xfail(reason='restarted bridge reads the feed far ahead of every command in '
-                          'about 1 of 3 runs (open defect, see the closing note)', strict=False)
+def feed_on_the_wire(trace, description):
+    """Return the feed drive's reports in a CAN trace as [(time.time() s, feed m)]."""
+    cob_id = description.tpdo_cob_base + description.feed_node_id
+    scaling = description.feed_scaling()
+    return [(msg.timestamp, float(scaling.to_position(DRIVE_TPDO.unpack(msg.data)[1])))
+            for msg in can.LogReader(trace)
+            if msg.arbitration_id == cob_id and len(msg.data) == DRIVE_TPDO.size]
+
+
 def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, tmp_path):
     rig = Rig(ros, tmp_path)
+    trace = str(tmp_path / 'second_bridge.log')
     with rig.simulated_robot() as robot, rig.planner() as planner, rig.bridge() as bridge:
         wait_for(lambda: robot_ok(rig), DEADLINE,
                  what=f'robot agrees\n{planner.output()}{bridge.output()}')
@@ -241,7 +246,7 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         # The simulated robot (its own process) holds where it was, as real drives do. The
         # planner commanded on until it noticed (joint_states_timeout): it goes on from the
         # robot's pose, a few steps back along the motion, not from its last command.
-        with rig.bridge() as again:
+        with rig.bridge(can_trace_file=trace) as again:
             try:
                 wait_for(lambda: state(rig.diagnostics) == 'following', DEADLINE)
             except AssertionError:
@@ -249,33 +254,39 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
                                      f'\n{again.output()[-3000:]}\n{robot.output()[-2000:]}')
             wait_for(lambda: len(stamped_after(rig.feed, restarted)) >= 10, DEADLINE,
                      what='10 more steps')
-            assert len([m for m in stamped_after(rig.feed, paused)
-                        if stamp(m) < restarted]) <= 1
-            resumed = stamped_after(rig.feed, restarted)
-            feed = [m.position[0] for m in resumed]
-
-            # Where the drives stood when the planner went on: the median of the new bridge's
-            # reports from 0.25 s before its first command to 0.1 s after (two steps at most).
-            # Its very first report has read a feed far ahead a few times beside CPU hogs,
-            # not explained yet; a median of several reports is not moved by one.
-            went_on = stamp(resumed[0]) - restarted
-
-            def read():
-                return [(round(stamp(m) - restarted, 3), round(m.position[-1], 4))
-                        for m in stamped_after(rig.states, restarted)
-                        if math.isfinite(m.position[-1])]
-
-            wait_for(lambda: any(at > went_on + 0.1 for at, _ in read()), DEADLINE,
-                     what='joint_states of the new bridge around the restart')
-            reports = read()
-            near = [feed_m for at, feed_m in reports if -0.25 <= at - went_on <= 0.1]
-            assert near, reports
-            stood = float(np.median(near))
-            # On from the robot's pose, behind the last command.
-            assert last_command - feed[0] > 0.005, (feed[:3], last_command)
-            assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood, went_on,
-                                                               reports[:12])
-            assert np.all(np.diff(feed) > 0) and np.max(np.diff(feed)) <= 0.005 + 1e-9
+            wait_for(lambda: len(stamped_after(rig.states, restarted)) >= 5, DEADLINE,
+                     what='joint_states of the new bridge')
+        # The new bridge's trace (flushed when it exits) is what the drives said on the
+        # wire. It, not this test's own joint_states recording, is the truth to judge by: on
+        # a busy machine this test may discover the new bridge seconds after the planner
+        # does, when the feed has long moved on (seen: first report heard 2.8 s after the
+        # restart, at 0.238 m, while the trace shows the planner went on at 0.049 m).
+        wire = feed_on_the_wire(trace, from_params_files([rig.robot], 'hardware_bridge'))
+        assert wire, 'no feed drive TPDO in the trace'
+        assert len([m for m in stamped_after(rig.feed, paused) if stamp(m) < restarted]) <= 1
+        resumed = stamped_after(rig.feed, restarted)
+        feed = [m.position[0] for m in resumed]
+        # Where the feed drive stood when the planner went on: its last report before the
+        # planner's first command to the new bridge.
+        before = [feed_m for at, feed_m in wire if at <= stamp(resumed[0])]
+        assert before, (stamp(resumed[0]) - restarted, wire[:3])
+        stood = before[-1]
+        # On from the robot's pose, behind the last command.
+        assert last_command - feed[0] > 0.005, (feed[:3], last_command)
+        assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
+        assert np.all(np.diff(feed) > 0) and np.max(np.diff(feed)) <= 0.005 + 1e-9
+        # The bridge reports what the drive said: each joint_states this test heard from the
+        # new bridge is the feed on the wire at its stamp, within one report period of motion
+        # (50 ms at the planner's 0.1 m/s) and the feed tolerance.
+        heard = [(stamp(m), m.position[-1]) for m in stamped_after(rig.states, restarted)
+                 if math.isfinite(m.position[-1])]
+        assert heard
+        times = np.array([at for at, _ in wire])
+        for at, feed_m in heard:
+            i = int(np.searchsorted(times, at, side='right'))
+            near = [feed_m_wire for _, feed_m_wire in wire[max(i - 6, 0):i + 1]]
+            assert near and min(abs(feed_m - w) for w in near) <= 0.002, (at - restarted,
+                                                                          feed_m, near)
         # Logged once per silence, not per check (a bridge starting up on a loaded machine
         # may leave a second short gap before its encoders report).
         assert 1 <= len(error_lines(planner.output(), 'robot not responding')) <= 2
