@@ -187,7 +187,7 @@ def _measure_nodes(duration_s, latency_trials):
     os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path
     from sensor_msgs.msg import JointState
@@ -205,7 +205,10 @@ def _measure_nodes(duration_s, latency_trials):
     processes = {}
     context = rclpy.Context()
     rclpy.init(context=context)
-    executor = MultiThreadedExecutor(context=context)
+    # One thread, as the nodes themselves spin (nodes/spin.py): rclpy's multi-threaded
+    # executor busy-loops while a callback runs and another is ready, which would show up as
+    # the jitter and latency this process measures.
+    executor = SingleThreadedExecutor(context=context)
     node = rclpy.create_node('bench_ros_loop', context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
