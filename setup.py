@@ -32,9 +32,9 @@ setup(
             'hardware_bridge = snake_path_follower.nodes.hardware_bridge:main',
             'mock_robot = snake_path_follower.nodes.mock_robot:main',
             'path_publisher = snake_path_follower.nodes.path_publisher:main',
-            'demo = snake_path_follower.demo:main',
-            'reproduce = snake_path_follower.reproduce:main',
-            'bench = snake_path_follower.bench:main',
+            'demo = snake_path_follower.tools.demo:main',
+            'reproduce = snake_path_follower.tools.reproduce:main',
+            'bench = snake_path_follower.tools.bench:main',
         ],
     },
 )

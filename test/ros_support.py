@@ -15,10 +15,10 @@ import time
 
 import rclpy
 # Re-exported for the tests: the package's own subprocess runner and QoS profiles.
-from snake_path_follower.node_processes import (  # noqa: F401
-    installed_config, installed_executable, NodeProcess, private_bus, SimulatedRobot)
 from snake_path_follower.nodes.qos import LATCHED_PATH  # noqa: F401
 from snake_path_follower.nodes.spin import make_executor
+from snake_path_follower.tools.node_processes import (  # noqa: F401
+    installed_config, installed_executable, NodeProcess, private_bus, SimulatedRobot)
 
 
 def wait_for(predicate, timeout, interval=0.01, what='condition'):

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.optimize import check_grad
 
-from snake_path_follower.bench.metrics import bending_angles, body_samples, PathDistance
-from snake_path_follower.bench.sqp_baseline import (chain_points, nearest_on_polyline,
-                                                    PaperSqpFollower, SqpFollower)
 from snake_path_follower.core.kinematics import joint_rotation
+from snake_path_follower.tools.bench.metrics import bending_angles, body_samples, PathDistance
+from snake_path_follower.tools.bench.sqp_baseline import (chain_points, nearest_on_polyline,
+                                                          PaperSqpFollower, SqpFollower)
 
 RADIUS = 0.3
 
@@ -151,7 +151,7 @@ def test_body_samples_cover_every_link():
 
 
 def test_suite_json_has_every_field(tmp_path, capsys):
-    from snake_path_follower.bench import main
+    from snake_path_follower.tools.bench import main
 
     output = tmp_path / 'bench.json'
     assert main(['--json', '--output', str(output), '--scenarios', 's_bend',
@@ -210,7 +210,7 @@ def test_suite_json_has_every_field(tmp_path, capsys):
 
 
 def test_safety_rows_time_every_hard_path_and_a_large_path():
-    from snake_path_follower.bench import core_bench, large_path, report
+    from snake_path_follower.tools.bench import core_bench, large_path, report
 
     rows = core_bench.step_time_suite(repeats=1)
     assert {r['path'] for r in rows} >= {'s_bend', 'u_turn r=10 mm', 'conic helix from t=0'}

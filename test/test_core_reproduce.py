@@ -2,7 +2,7 @@
 
 import json
 
-from snake_path_follower import reproduce
+from snake_path_follower.tools import reproduce
 
 FIELDS = ('tip_deviation_mm', 'envelope_width_mm', 'max_rotation_deg', 'iterations', 'steps',
           'time_per_step_ms')

@@ -17,9 +17,9 @@ import can
 from ros_support import installed_executable
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
-from snake_path_follower import demo_report
-from snake_path_follower.demo import planner_geometry
-from snake_path_follower.demo_verdict import Thresholds
+from snake_path_follower.tools import demo_report
+from snake_path_follower.tools.demo import planner_geometry
+from snake_path_follower.tools.demo_verdict import Thresholds
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 DEMO_TOPICS = {

@@ -8,9 +8,9 @@ Each run is made here as the bag would give it (commands every step, encoder rea
 
 import numpy as np
 import pytest
-from snake_path_follower import demo_report
 from snake_path_follower.core.kinematics import joint_names
-from snake_path_follower.demo_verdict import failures, Thresholds
+from snake_path_follower.tools import demo_report
+from snake_path_follower.tools.demo_verdict import failures, Thresholds
 
 LINKS = [0.185] * 6
 LIMIT = np.radians(30.0)

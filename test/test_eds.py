@@ -22,7 +22,7 @@ from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.drive_master import DriveMaster
 from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import SetpointGenerator
-from snake_path_follower.node_processes import installed_config
+from snake_path_follower.tools.node_processes import installed_config
 import yaml
 
 _channels = itertools.count()

@@ -17,8 +17,8 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.path_publisher import path_message
-from snake_path_follower.nodes.topic_recorder import TopicRecorder
-from snake_path_follower.recording import BagWriter, read_bag
+from snake_path_follower.tools.recording import BagWriter, read_bag
+from snake_path_follower.tools.topic_recorder import TopicRecorder
 import yaml
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)

@@ -14,7 +14,7 @@ import threading
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from snake_path_follower.recording import known_type, offered_qos
+from snake_path_follower.tools.recording import known_type, offered_qos
 
 DISCOVERY_PERIOD = 0.2  # s between looks at the graph for new topics
 DEPTH = 1000  # queue per topic: a slow write must not drop messages

@@ -31,7 +31,8 @@ import time
 import numpy as np
 
 PACKAGE = 'snake_path_follower'
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# This file is snake_path_follower/tools/bench/ros_loop.py: the checkout is 3 folders up.
+REPO_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), *[os.pardir] * 3))
 JOINT_STATES_NOMINAL_S = 0.05
 BITRATE = 1_000_000
 SYNC_COB_ID = 0x80
@@ -137,7 +138,7 @@ def config_path(name):
     local = os.path.join(REPO_ROOT, 'config', name)
     if os.path.isfile(local):
         return local
-    from snake_path_follower.node_processes import installed_config
+    from snake_path_follower.tools.node_processes import installed_config
     return installed_config(name)
 
 
@@ -193,7 +194,7 @@ def _measure_nodes(duration_s, latency_trials):
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from snake_path_follower.core import scenarios
-    from snake_path_follower.node_processes import installed_config, NodeProcess, private_bus
+    from snake_path_follower.tools.node_processes import installed_config, NodeProcess, private_bus
     from snake_path_follower.nodes.conversions import stamp_seconds
     from snake_path_follower.nodes.path_publisher import path_message
     from snake_path_follower.nodes.qos import LATCHED_PATH
@@ -357,7 +358,7 @@ def _bare_transport_percent(port, duration_s, env):
     import subprocess
     import sys
     done = subprocess.run(
-        [sys.executable, '-m', 'snake_path_follower.bench.bare_master', '--port', str(port),
+        [sys.executable, '-m', 'snake_path_follower.tools.bench.bare_master', '--port', str(port),
          '--seconds', str(duration_s)], capture_output=True, text=True, env=env,
         timeout=duration_s + 60.0)
     try:

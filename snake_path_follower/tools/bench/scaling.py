@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from snake_path_follower.bench.core_bench import paper_scenario, run_follower, scaled_s_bend
+from snake_path_follower.tools.bench.core_bench import paper_scenario, run_follower, scaled_s_bend
 
 SECTION_COUNTS = (6, 12, 24, 48, 96)
 POINT_COUNTS = (20, 200, 2000, 20000)

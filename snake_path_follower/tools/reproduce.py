@@ -17,7 +17,7 @@ polyline), not against the 5 mm target points:
     time_per_step_ms     median wall time of one step (the arrangement alone; this machine,
                          CPython; the paper's is MATLAB on an i7-8700, total / steps)
 
-Usage: python -m snake_path_follower.reproduce [--json] [--quick] [--scenario NAME]
+Usage: python -m snake_path_follower.tools.reproduce [--json] [--quick] [--scenario NAME]
 """
 
 import argparse

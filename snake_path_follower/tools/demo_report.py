@@ -17,11 +17,11 @@ import json
 import os
 
 import numpy as np
-from snake_path_follower import demo_verdict
 from snake_path_follower.core import forward_kinematics, TargetPath
 from snake_path_follower.core.kinematics import bending_of, FEED_JOINT, joint_names
 from snake_path_follower.path_files import scenario_names, scenario_points
-from snake_path_follower.recording import read_bag
+from snake_path_follower.tools import demo_verdict
+from snake_path_follower.tools.recording import read_bag
 
 # The demo's topics as the bag names them (the nodes run without a namespace).
 COMMAND_TOPIC, FEED_TOPIC = '/joint_commands', '/feed_command'

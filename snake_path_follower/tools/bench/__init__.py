@@ -1,5 +1,5 @@
 """
-Benchmark suite: `python -m snake_path_follower.bench` (installed as `bench`).
+Benchmark suite: `python -m snake_path_follower.tools.bench` (installed as `bench`).
 
 Runs, in one process and one run (so every ratio compares numbers measured side by side):
     core        the path follower on the paper's S-bend and conic helix, with/without limits,
@@ -81,7 +81,7 @@ def run(args):
     """Run the selected parts; return the results dict (every section always present)."""
     import numpy as np
 
-    from snake_path_follower.bench import core_bench, report, scaling
+    from snake_path_follower.tools.bench import core_bench, report, scaling
 
     results = {'meta': _meta(args, np)}
     core_rows, feeds = core_bench.core_suite(args.scenarios, args.interpolations,
@@ -109,11 +109,11 @@ def run(args):
     if args.skip_safety:
         results['safety'] = {'skipped': '--skip-safety'}
     else:
-        from snake_path_follower.bench import large_path
+        from snake_path_follower.tools.bench import large_path
         results['safety'] = {
             'step_times': core_bench.step_time_suite(repeats=args.safety_repeats),
             'large_path': large_path.measure(trials=args.large_path_trials)}
-    from snake_path_follower.bench import ros_loop
+    from snake_path_follower.tools.bench import ros_loop
     if args.skip_ros:
         results['ros_loop'] = ros_loop.empty_result('--skip-ros')
     else:
@@ -139,8 +139,8 @@ def _meta(args, np):
 
 
 def main(argv=None):
-    """Entry point of `bench` / `python -m snake_path_follower.bench`; returns 0."""
-    from snake_path_follower.bench import report
+    """Entry point of `bench` / `python -m snake_path_follower.tools.bench`; returns 0."""
+    from snake_path_follower.tools.bench import report
 
     args = parse_args(sys.argv[1:] if argv is None else argv)
     results = run(args)

@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from snake_path_follower.bench.metrics import deviation_summary, PathDistance, time_summary
 from snake_path_follower.core import PathFollower, scenarios, SnakeModel
 from snake_path_follower.core.follower import INTERPOLATIONS
+from snake_path_follower.tools.bench.metrics import deviation_summary, PathDistance, time_summary
 
 # The paper's manipulator and its S-bend set-up (doc: shared/notes/paper-targets.md).
 LINK_LENGTH = 0.185
@@ -163,7 +163,7 @@ def run_sqp(scenario, feed, *, variant='analytic', max_steps=None, use_joint_lim
     (warm-started as in the full run; `complete` is then False and `feed_steps` says of how
     many).
     """
-    from snake_path_follower.bench.sqp_baseline import PaperSqpFollower, SqpFollower
+    from snake_path_follower.tools.bench.sqp_baseline import PaperSqpFollower, SqpFollower
 
     formulation, gradients, label, role = SQP_VARIANTS[variant]
 

@@ -29,15 +29,15 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
-from snake_path_follower import demo_report
 from snake_path_follower.core import PathError, TargetPath
 from snake_path_follower.hardware.can_trace import check_trace_file
-from snake_path_follower.node_processes import installed_config, NodeProcess, SimulatedRobot
-from snake_path_follower.nodes.topic_recorder import DEPTH, TopicRecorder
 from snake_path_follower.path_files import load_points, PathFileError, scenario_names
 from snake_path_follower.path_files import scenario_points
-from snake_path_follower.recording import BagWriter
 from snake_path_follower.robot_description import from_params_files, params_file_values
+from snake_path_follower.tools import demo_report
+from snake_path_follower.tools.node_processes import installed_config, NodeProcess, SimulatedRobot
+from snake_path_follower.tools.recording import BagWriter
+from snake_path_follower.tools.topic_recorder import DEPTH, TopicRecorder
 
 PAPER_STEP_PERIOD = 0.2  # s, one step every 0.2 s as in the paper's experiments
 FINAL_STATES = ('done', 'error')

@@ -1,7 +1,7 @@
 """
 The bridge's CAN traffic with nothing else: a calibration of what the bus itself costs.
 
-    python -m snake_path_follower.bench.bare_master --port P --seconds S
+    python -m snake_path_follower.tools.bench.bare_master --port P --seconds S
 
 Against a running mock_robot on udp_multicast (config/mock.yaml's group, port P), it does on
 the wire what the bridge's master does every control period and no more: python-can's
