@@ -3,7 +3,7 @@
 import threading
 
 from ros_support import wait_for
-from snake_path_follower.nodes.path_intake import PathIntake
+from snake_path_follower.planning.path_intake import PathIntake
 
 
 class Worker:

@@ -18,8 +18,8 @@ from snake_path_follower.core import hard_paths, PathFollower, SnakeModel, Targe
 from snake_path_follower.core.scenarios import s_bend
 from snake_path_follower.nodes.conversions import joint_names, stamp_seconds
 from snake_path_follower.nodes.planner import Planner
-from snake_path_follower.nodes.planner_session import PlannerConfig, Stats
 from snake_path_follower.nodes.qos import VOLATILE_PATH
+from snake_path_follower.planning.planner_session import PlannerConfig, Stats
 from snake_path_follower.robot_description import DescriptionError
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray

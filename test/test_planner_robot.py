@@ -31,8 +31,8 @@ import pytest
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import interleave
-from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
+from snake_path_follower.planning.planner_session import PlannerConfig, PlannerSession
 from snake_path_follower.robot_description import RobotDescription
 from std_msgs.msg import String
 from std_srvs.srv import Trigger

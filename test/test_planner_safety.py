@@ -17,9 +17,9 @@ import pytest
 from snake_path_follower.core import forward_kinematics, hard_paths, scenarios, TargetPath
 from snake_path_follower.core.kinematics import bending_of
 from snake_path_follower.core.safety import BOUNDS
-from snake_path_follower.nodes.planner_session import (BLOCKED, DONE, FOLLOWING, IDLE,
-                                                       PlannerConfig, PlannerSession,
-                                                       RETRACTING)
+from snake_path_follower.planning.planner_session import (BLOCKED, DONE, FOLLOWING, IDLE,
+                                                          PlannerConfig, PlannerSession,
+                                                          RETRACTING)
 
 SAMPLES_PER_LINK = 16
 

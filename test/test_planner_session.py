@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from snake_path_follower.core import safety
 from snake_path_follower.core.scenarios import s_bend
-from snake_path_follower.nodes.planner_session import (
+from snake_path_follower.planning.planner_session import (
     bending_of, clamp_to_cone, ConfigError, DONE, ERROR, FOLLOWING, IDLE, PAUSED,
     PlannerConfig, PlannerSession, RETRACTING)
 

@@ -18,8 +18,8 @@ from ros_support import installed_config, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig, ConfigError
 from snake_path_follower.hardware.mock_robot import MockRobot
-from snake_path_follower.nodes.planner_session import PlannerConfig
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
+from snake_path_follower.planning.planner_session import PlannerConfig
 from snake_path_follower.robot_description import (
     DescriptionError, ENTRIES, from_params_files, params_file_values,
     RobotDescription)

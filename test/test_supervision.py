@@ -15,11 +15,11 @@ import random
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
-from snake_path_follower.journal import decode, encode, Journal, JournalError
-from snake_path_follower.nodes.planner_session import (
+from snake_path_follower.planning.journal import decode, encode, Journal, JournalError
+from snake_path_follower.planning.planner_session import (
     FOLLOWING, IDLE, PAUSED, PlannerConfig, PlannerSession, RETRACTING)
+from snake_path_follower.planning.supervision import ERROR, OK, Pose, RobotWatch, WARN
 from snake_path_follower.robot_description import RobotDescription
-from snake_path_follower.supervision import ERROR, OK, Pose, RobotWatch, WARN
 
 NAMES = [f'joint_{i}_{a}' for i in range(1, 7) for a in ('pitch', 'yaw')] + ['feed']
 HOME = Pose(np.zeros(6), np.zeros(6), 0.0)

@@ -64,7 +64,7 @@ SAMPLES_PER_LINK = 16
 # The tip lands on the path's end to this arc length (m).
 END_TOLERANCE = 1e-10
 # How far (m) the tip and any body point may be from the path for an arrangement to count as
-# on it (`converged`): the planner's corridor defaults (nodes/planner_session.py).
+# on it (`converged`): the planner's corridor defaults (planning/planner_session.py).
 DEFAULT_TIP_TOLERANCE = 0.005
 DEFAULT_BODY_TOLERANCE = 0.05
 _END_SEARCH_STEPS = 60

@@ -7,7 +7,7 @@ definition of a step. The forecast is therefore what the follow will do, step fo
 long as nothing else changes (a new path, a pause does not change it, a parameter may):
 followable to arc length s, the largest tip and body deviation on the way, and the first
 step that would break a bound, with why. numpy only, no ROS; the planner runs it in its path
-thread (nodes/path_intake.py), never in the step timer.
+thread (planning/path_intake.py), never in the step timer.
 """
 
 from dataclasses import dataclass

@@ -52,15 +52,15 @@ from sensor_msgs.msg import JointState
 from snake_path_follower.nodes.conversions import (
     DuplicateDeliveries, FEED_JOINT, interleave, joint_names, joint_state, path_key,
     PathMessageError, serialized_path_points)
-from snake_path_follower.nodes.path_intake import PathIntake
 from snake_path_follower.nodes.planner_robot import RobotLink
-from snake_path_follower.nodes.planner_session import (
-    BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
 from snake_path_follower.nodes.qos import LATCHED_PATH, VOLATILE_PATH
 from snake_path_follower.nodes.robot_parameters import declare_robot_description
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
+from snake_path_follower.planning.path_intake import PathIntake
+from snake_path_follower.planning.planner_session import (
+    BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
+from snake_path_follower.planning.supervision import ERROR as ROBOT_ERROR, WARN as ROBOT_WARN
 from snake_path_follower.robot_description import DescriptionError, PLANNING_ENTRIES
-from snake_path_follower.supervision import ERROR as ROBOT_ERROR, WARN as ROBOT_WARN
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 

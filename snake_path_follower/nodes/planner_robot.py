@@ -1,8 +1,9 @@
 """
 The planner's link to the robot: description check, joint_states agreement, journal (ROS).
 
-A part of the planner node kept in its own file (the logic is ROS-free: supervision.py,
-journal.py, PlannerSession.interlock / replay / restore). With `require_robot` (the default):
+A part of the planner node kept in its own file (the logic is ROS-free, in planning/:
+supervision.py, journal.py, PlannerSession.interlock / replay / restore).
+With `require_robot` (the default):
     subscribes  robot_description (std_msgs/String, latched; from the hardware_bridge)
                 joint_states (sensor_msgs/JointState; measured joints and feed)
     parameters  joint_tolerance (rad), feed_tolerance (m): the measured pose agrees with
@@ -23,12 +24,12 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from snake_path_follower import supervision
-from snake_path_follower.journal import default_path, Journal, JournalError
-from snake_path_follower.nodes.planner_session import IDLE, MOVING, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION, TOPIC
+from snake_path_follower.planning import supervision
+from snake_path_follower.planning.journal import default_path, Journal, JournalError
+from snake_path_follower.planning.planner_session import IDLE, MOVING, PlannerSession
+from snake_path_follower.planning.supervision import Pose, RobotWatch
 from snake_path_follower.robot_description import RobotDescription
-from snake_path_follower.supervision import Pose, RobotWatch
 from std_msgs.msg import String
 
 CHECK_PERIOD = 0.1  # s between judgements besides every joint_states

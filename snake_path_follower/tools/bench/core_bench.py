@@ -325,7 +325,7 @@ def step_time_suite(repeats=3):
     of all runs (with whatever the machine did meanwhile), `worst_step_ms` the slowest step's
     best time over the runs (the work it takes).
     """
-    from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
+    from snake_path_follower.planning.planner_session import PlannerConfig, PlannerSession
 
     model = SnakeModel([LINK_LENGTH] * N_SECTIONS, JOINT_LIMIT)
     rows = []

@@ -45,7 +45,7 @@ def serialized_path(points, frame_id='snake_base'):
 def measure(poses=POSES, step_period=STEP_PERIOD, trials=3):
     """Return the figures (dict) of `trials` large paths sent during a motion."""
     from snake_path_follower.nodes.conversions import PathMessageError, serialized_path_points
-    from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
+    from snake_path_follower.planning.planner_session import PlannerConfig, PlannerSession
 
     ideal = scenarios.s_bend()
     dense = np.asarray(ideal.resample(ideal.length / (poses - 1)).points)[:poses]

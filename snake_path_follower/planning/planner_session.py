@@ -2,7 +2,7 @@
 The planner's logic without ROS: configuration checks, path joining and the state machine.
 
 `PlannerSession` owns the core `PathFollower` and is safe to call from several threads: the
-step timer calls `step()`, the node's path thread (nodes/path_intake.py) calls
+step timer calls `step()`, the node's path thread (planning/path_intake.py) calls
 `submit_path()`, the services call `pause()`, `resume()`, `retract()`, `reset()`. Everything
 expensive about a new path (validation, equal-chord resampling, splicing onto the traversed
 path, the dry run) runs in the caller's thread without the lock; only the hand-over takes it,
