@@ -38,6 +38,11 @@ What the paper leaves open, and how it is handled here:
       and body are within `tip_tolerance` / `body_tolerance` of the reference.
     * Retracting (negative increments) retraces the path and stops at the entry point, the
       straight body with its tip at the origin.
+
+The module is over 500 lines because `PathFollower` is the paper's method as one class: the
+step, the repositioning passes, the clamped rebuild and the landing at the path's end work on
+one per-step solution and on the same arc-length hints, and read best side by side. What
+stands alone is in modules of its own already (joint_search.py, kinematics.py, path.py).
 """
 
 import copy

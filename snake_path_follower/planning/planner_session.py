@@ -29,6 +29,12 @@ Every step is computed on a copy of the follower and checked as it would be comm
 the output clamp) against the previous command; only a step that passes is commanded and
 adopted. So no command breaks a joint limit, jumps beyond the speed bounds or leaves the
 corridor, whatever the path: on a path the snake cannot follow it stops, it does not improvise.
+
+The module is over 500 lines because `PlannerSession` is one state machine behind one lock:
+every transition, the checked step and the journal's replay read and write the same fields
+under that lock, and one class keeps the locking in view. Its configuration and records
+(`PlannerConfig`, `Stats`, `SessionStatus`, ..., about 270 lines) could go to a module of
+their own; that split is not done yet.
 """
 
 from collections.abc import Sequence
