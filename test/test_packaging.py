@@ -102,13 +102,19 @@ def test_every_executable_is_installed_under_lib_package():
         assert os.access(path, os.X_OK), f'{path} missing or not executable'
 
 
-def test_core_and_hardware_libraries_do_not_import_ros():
-    # A scientist calls the core from a notebook without ROS; the CAN side is tested alone.
-    probe = ('import sys, snake_path_follower.core, snake_path_follower.hardware; '
-             'import pkgutil, importlib, snake_path_follower.hardware as hw; '
-             '[importlib.import_module(m.name) for m in pkgutil.walk_packages('
-             'hw.__path__, hw.__name__ + ".")]; '
-             'bad = [m for m in sys.modules if m.startswith(("rclpy", "rcl_", "sensor_msgs"))]; '
+def test_the_libraries_below_the_nodes_do_not_import_ros():
+    # A scientist calls the core from a notebook without ROS; the CAN side is tested alone;
+    # the planner's logic (planning/) runs without a ROS graph. Every module of those
+    # subpackages is imported, and the two shared modules beside them (test_layers.py checks
+    # the same from the sources, line by line).
+    probe = ('import sys, pkgutil, importlib, snake_path_follower.core; '
+             'import snake_path_follower.hardware as hw, snake_path_follower.planning as pl; '
+             'import snake_path_follower.robot_description, snake_path_follower.path_files; '
+             '[importlib.import_module(m.name) for p in (hw, pl) for m in pkgutil.walk_packages('
+             'p.__path__, p.__name__ + ".")]; '
+             'tops = {m.split(".")[0] for m in sys.modules}; '
+             'bad = sorted(t for t in tops if t.startswith(("rclpy", "rcl_", "rosidl", "ament_"))'
+             ' or t.endswith(("_msgs", "_srvs"))); '
              'print(bad); sys.exit(1 if bad else 0)')
     result = subprocess.run([sys.executable, '-c', probe], cwd=ROOT, capture_output=True,
                             text=True, timeout=60)
