@@ -14,6 +14,7 @@ rotation that turns the tangent onto +x about their common normal) and cut at th
 reach the end within the base stroke). The conic helix starts at t = 2.6, the others at t = 0.
 """
 
+from collections.abc import Callable
 import math
 
 import numpy as np
@@ -114,7 +115,7 @@ def second_helix(spacing: float = IDEAL_SPACING, length: float = DEFAULT_LENGTH
     return _place(curve, length, spacing)
 
 
-SCENARIOS = {
+SCENARIOS: dict[str, Callable[..., TargetPath]] = {
     's_bend': s_bend,
     'conic_helix': conic_helix,
     'sinusoid': sinusoid,

@@ -8,6 +8,7 @@ angles become sensor_msgs/JointState commands with the names of the ROS interfac
 
 from collections import deque
 import struct
+from typing import Any
 
 from nav_msgs.msg import Path
 import numpy as np
@@ -193,7 +194,7 @@ class DuplicateDeliveries:
 
     def __init__(self, memory=8):
         """Remember the last `memory` unmatched deliveries (two bursts may interleave)."""
-        self._unmatched = deque(maxlen=memory)
+        self._unmatched: deque[tuple[Any, Any]] = deque(maxlen=memory)  # (key, source)
 
     def is_duplicate(self, key, source):
         """Return True if this delivery repeats a message just seen on the other source."""

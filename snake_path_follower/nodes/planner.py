@@ -58,7 +58,7 @@ from snake_path_follower.nodes.robot_parameters import declare_robot_description
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
 from snake_path_follower.planning.path_intake import PathIntake
 from snake_path_follower.planning.planner_session import (
-    BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession)
+    BLOCKED, ConfigError, ERROR, PlannerConfig, PlannerSession, Stats)
 from snake_path_follower.planning.supervision import ERROR as ROBOT_ERROR, WARN as ROBOT_WARN
 from snake_path_follower.robot_description import DescriptionError, PLANNING_ENTRIES
 from std_srvs.srv import Trigger
@@ -175,12 +175,13 @@ class Planner(Node):
         self.create_timer(MARKER_PERIOD, self._publish_markers)
         # Last of __init__'s subscriptions: the interlock is on before anything can move.
         self._robot = RobotLink(self, self._session, self._description)
-        self._marker_version = None
+        self._marker_version: int | None = None
         # The path's points and their marker points.
         self._marker_path: tuple[np.ndarray | None, list[Point]] = (None, [])
         self._diagnostics_sent = -math.inf
-        self._blocks_logged = (None, 0)  # (the session's Stats, its blocks) logged
-        self._errors_logged = (None, 0)  # (the session's Stats, its failed steps) logged
+        # (the session's Stats, its blocks) logged; the same for its failed steps.
+        self._blocks_logged: tuple[Stats | None, int] = (None, 0)
+        self._errors_logged: tuple[Stats | None, int] = (None, 0)
         self.first_command_latency = math.nan
         self._status_name = f'{self.get_name()}: planner'
         config = self._session.config

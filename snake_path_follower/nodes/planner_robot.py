@@ -76,16 +76,17 @@ class RobotLink:
                                 feed_tolerance=value('feed_tolerance'),
                                 timeout=value('joint_states_timeout'), clock=clock)
         self.verdict = supervision.Verdict()
-        self.journal = None
+        self.journal: Journal | None = None  # one whenever require_robot is true
         self.journal_status = 'off (require_robot false)'
         self.journal_note = ''  # what became of the journal found at start (kept for reports)
-        self._pending = None  # a journal record waiting for the robot's pose
-        self._deferred = None  # (path message, handler) that came while one was pending
+        self._pending: dict[str, Any] | None = None  # a journal record waiting for the pose
+        # (path message, handler) that came while one was pending
+        self._deferred: tuple[Any, Callable[[Any], None]] | None = None
         self._written_version: int | None = None
         self._write_lock = threading.Lock()
         self._last_motion = -math.inf
-        self._rewind_tried = None
-        self._last_seen_feed = None  # the measured feed when the robot was last well
+        self._rewind_tried: int | None = None
+        self._last_seen_feed: float | None = None  # the measured feed when last well
         if not self.enabled:
             return
         # Before any callback can start a motion: nothing moves until the robot is known.
@@ -103,23 +104,28 @@ class RobotLink:
 
     # ---------------------------------------------------------------- journal
 
+    def _journal(self) -> Journal:
+        """Return the journal: there is one whenever a record can be pending."""
+        assert self.journal is not None, 'no journal (require_robot is false)'
+        return self.journal
+
     def _read_journal(self):
-        if not self.journal.exists():
-            self.journal_status = f'none yet ({self.journal.path})'
+        if not self._journal().exists():
+            self.journal_status = f'none yet ({self._journal().path})'
             return
         try:
-            record = self.journal.read()
+            record = self._journal().read()
             if record.get('state') == IDLE or record.get('path') is None:
-                self.journal_status = f'read: idle, nothing to restore ({self.journal.path})'
+                self.journal_status = f'read: idle, nothing to restore ({self._journal().path})'
                 return
             self._pending = record
             self._session.replay(record)  # refused now if it does not fit this planner
         except (JournalError, ValueError, KeyError, TypeError) as error:
-            self._refuse(f'journal {self.journal.path} refused: {error}')
+            self._refuse(f'journal {self._journal().path} refused: {error}')
             return
         self.journal_status = (f'motion at feed {record["feed"]:.4f} m ({record["state"]}) '
                                'waiting for the robot to compare')
-        self._node.get_logger().info(f'journal {self.journal.path}: {self.journal_status}')
+        self._node.get_logger().info(f'journal {self._journal().path}: {self.journal_status}')
 
     def defer_path(self, msg: Any, handler: Callable[[Any], None]) -> bool:
         """
@@ -143,7 +149,7 @@ class RobotLink:
     def _refuse(self, reason):
         self._pending = None
         try:
-            kept = self.journal.set_aside()
+            kept = self._journal().set_aside()
             reason += f'; kept as {kept}'
         except OSError as error:
             reason += f'; could not be set aside: {error}'
@@ -165,6 +171,8 @@ class RobotLink:
         """
         record = self._pending
         measured = self.watch.measured
+        # Called only with a record pending and joint_states fresh (so a measured pose).
+        assert record is not None and measured is not None
         config = self._session.config
         reach = 2.0 * config.feed_step + self.watch.feed_tolerance
         pose = None
@@ -180,7 +188,7 @@ class RobotLink:
             # the restart moves nothing; the next step starts from there.
             pose = self._session.held_pose(measured.pitch, measured.yaw, measured.feed)
         if disagreement:
-            self._refuse(f'journal {self.journal.path} refused: it does not match the robot: '
+            self._refuse(f'journal {self._journal().path} refused: it does not match the robot: '
                          + disagreement.replace("the planner's", "the journal's"))
             return
         self._pending = None
@@ -205,6 +213,7 @@ class RobotLink:
         (Bounded by what the robot reported, not by time: a loaded computer notices late.)
         """
         measured = self.watch.measured
+        assert measured is not None  # called only with joint_states fresh
         key = round(measured.feed / self.watch.feed_tolerance)
         if key == self._rewind_tried:
             return False

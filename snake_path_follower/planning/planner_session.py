@@ -339,12 +339,12 @@ class PlannerSession:
         self._state = IDLE
         self._resume_state = FOLLOWING
         self._stop_reason = ''
-        self._follower = None
-        self._path = None
+        self._follower: PathFollower | None = None
+        self._path: TargetPath | None = None
         self._version = 0
         self._interlock = ''
         self._held = False  # paused by the interlock, not by the operator
-        self._limits_cache = None
+        self._limits_cache: tuple[PlannerConfig, safety.SafetyLimits] | None = None
         self._generation = 0  # paths handed over: a preview belongs to one of them
         self._forecast = None
         self.stats = Stats()
@@ -628,6 +628,9 @@ class PlannerSession:
             return None
         started = self._clock()
         try:
+            # Following or retracting: there is a follower (an AssertionError here is a failed
+            # step like any other).
+            assert self._follower is not None
             arrangement, trial, body, violation = safety.evaluate_step(
                 self._follower, increment, self._safety_limits(), self._last_body(),
                 self._config.limit_array())
@@ -672,6 +675,7 @@ class PlannerSession:
     def _block(self, violation, arrangement):
         """Stop at the last safe arrangement (lock held) and record why and where."""
         config = self._config
+        assert self._follower is not None  # a blocked step was tried on the follower
         needed = self._follower.unlimited_bending(arrangement.base_displacement)
         limits = config.limit_array()
         limit = float(np.min(limits))

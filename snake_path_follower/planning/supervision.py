@@ -52,7 +52,7 @@ class Verdict:
 
     reason: str = ''
     level: str = OK
-    measured: tuple = None  # (pitch (n,), yaw (n,), feed) or None
+    measured: tuple | None = None  # (pitch (n,), yaw (n,), feed) or None
 
 
 @dataclass(frozen=True)
@@ -79,8 +79,8 @@ class RobotWatch:
         self._names = joint_names(description.n_sections) + [FEED_JOINT]
         self.bridge_description = None
         self.description_problem = None  # None: none heard yet; '' when it matches
-        self.measured = None  # Pose
-        self.measured_at = None
+        self.measured: Pose | None = None
+        self.measured_at: float | None = None  # set together with measured
         self.joint_states_problem = ''
 
     # ---------------------------------------------------------------- input
@@ -156,6 +156,7 @@ class RobotWatch:
             if disagreement:
                 return Verdict(disagreement, ERROR, measured)
         elif follow_allowance is not None and planned is not None and age <= FRESH and \
+                self.measured is not None and \
                 abs(self.measured.feed - planned.feed) > follow_allowance:
             return Verdict(f'{NOT_FOLLOWING}: measured feed {self.measured.feed:.4f} m, '
                            f'commanded {planned.feed:.4f} m (more than {follow_allowance:.4f} '
