@@ -37,6 +37,7 @@
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-scipy</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>
+  <test_depend>python3-mypy</test_depend>  <!-- test/test_typecheck.py -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -46,7 +46,7 @@ def test_manifest_parses_with_catkin_pkg_as_ament_python():
     assert {'rclpy', 'nav_msgs', 'sensor_msgs', 'diagnostic_msgs', 'std_srvs',
             'visualization_msgs', 'python3-numpy', 'python3-can', 'canopen-pip'} <= depends
     test_depends = {dep.name for dep in package.test_depends}
-    assert {'ament_flake8', 'ament_pep257', 'python3-pytest'} <= test_depends
+    assert {'ament_flake8', 'ament_pep257', 'python3-pytest', 'python3-mypy'} <= test_depends
 
 
 def test_the_license_file_is_the_license_the_manifest_names():
