@@ -33,8 +33,8 @@ from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.object_layout import DRIVE_TPDO
 from snake_path_follower.nodes.conversions import interleave
-from snake_path_follower.nodes.planner_session import PlannerConfig, PlannerSession
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
+from snake_path_follower.planning.planner_session import PlannerConfig, PlannerSession
 from snake_path_follower.robot_description import from_params_files, RobotDescription
 from std_msgs.msg import String
 from std_srvs.srv import Trigger

@@ -38,6 +38,11 @@ What the paper leaves open, and how it is handled here:
       and body are within `tip_tolerance` / `body_tolerance` of the reference.
     * Retracting (negative increments) retraces the path and stops at the entry point, the
       straight body with its tip at the origin.
+
+The module is over 500 lines because `PathFollower` is the paper's method as one class: the
+step, the repositioning passes, the clamped rebuild and the landing at the path's end work on
+one per-step solution and on the same arc-length hints, and read best side by side. What
+stands alone is in modules of its own already (joint_search.py, kinematics.py, path.py).
 """
 
 import copy
@@ -64,7 +69,7 @@ SAMPLES_PER_LINK = 16
 # The tip lands on the path's end to this arc length (m).
 END_TOLERANCE = 1e-10
 # How far (m) the tip and any body point may be from the path for an arrangement to count as
-# on it (`converged`): the planner's corridor defaults (nodes/planner_session.py).
+# on it (`converged`): the planner's corridor defaults (planning/planner_session.py).
 DEFAULT_TIP_TOLERANCE = 0.005
 DEFAULT_BODY_TOLERANCE = 0.05
 _END_SEARCH_STEPS = 60

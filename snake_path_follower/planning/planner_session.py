@@ -2,7 +2,7 @@
 The planner's logic without ROS: configuration checks, path joining and the state machine.
 
 `PlannerSession` owns the core `PathFollower` and is safe to call from several threads: the
-step timer calls `step()`, the node's path thread (nodes/path_intake.py) calls
+step timer calls `step()`, the node's path thread (planning/path_intake.py) calls
 `submit_path()`, the services call `pause()`, `resume()`, `retract()`, `reset()`. Everything
 expensive about a new path (validation, equal-chord resampling, splicing onto the traversed
 path, the dry run) runs in the caller's thread without the lock; only the hand-over takes it,
@@ -29,6 +29,12 @@ Every step is computed on a copy of the follower and checked as it would be comm
 the output clamp) against the previous command; only a step that passes is commanded and
 adopted. So no command breaks a joint limit, jumps beyond the speed bounds or leaves the
 corridor, whatever the path: on a path the snake cannot follow it stops, it does not improvise.
+
+The module is over 500 lines because `PlannerSession` is one state machine behind one lock:
+every transition, the checked step and the journal's replay read and write the same fields
+under that lock, and one class keeps the locking in view. Its configuration and records
+(`PlannerConfig`, `Stats`, `SessionStatus`, ..., about 270 lines) could go to a module of
+their own; that split is not done yet.
 """
 
 from collections.abc import Sequence
@@ -333,12 +339,12 @@ class PlannerSession:
         self._state = IDLE
         self._resume_state = FOLLOWING
         self._stop_reason = ''
-        self._follower = None
-        self._path = None
+        self._follower: PathFollower | None = None
+        self._path: TargetPath | None = None
         self._version = 0
         self._interlock = ''
         self._held = False  # paused by the interlock, not by the operator
-        self._limits_cache = None
+        self._limits_cache: tuple[PlannerConfig, safety.SafetyLimits] | None = None
         self._generation = 0  # paths handed over: a preview belongs to one of them
         self._forecast = None
         self.stats = Stats()
@@ -622,6 +628,9 @@ class PlannerSession:
             return None
         started = self._clock()
         try:
+            # Following or retracting: there is a follower (an AssertionError here is a failed
+            # step like any other).
+            assert self._follower is not None
             arrangement, trial, body, violation = safety.evaluate_step(
                 self._follower, increment, self._safety_limits(), self._last_body(),
                 self._config.limit_array())
@@ -666,6 +675,7 @@ class PlannerSession:
     def _block(self, violation, arrangement):
         """Stop at the last safe arrangement (lock held) and record why and where."""
         config = self._config
+        assert self._follower is not None  # a blocked step was tried on the follower
         needed = self._follower.unlimited_bending(arrangement.base_displacement)
         limits = config.limit_array()
         limit = float(np.min(limits))
