@@ -402,7 +402,8 @@ def test_planner_killed_mid_motion_restarts_paused_and_retracts_along_the_path(r
                 wait_for(lambda: abs(rig.measured_feed()) <= 0.002, DEADLINE)
             except AssertionError:
                 raise AssertionError(f'robot not home: measured {rig.measured_feed()}, planner '
-                                     f'{planner_status(rig.diagnostics)[1]}') from None
+                                     f'{planner_status(rig.diagnostics)[1]}\nbridge:\n'
+                                     f'{bridge.output()[-4000:]}') from None
             wait_for(lambda: rig.feed.last().position[0] == 0.0, DEADLINE, what='last command')
             # Home along the traversed path: the retraction is exactly the core's, along the
             # journal's path from the pose the planner held (commands paired by stamp; this

@@ -105,8 +105,10 @@ def serialized_path_points(data, frame_id, max_poses):
     first_frame, first_position = first
     offset, stride, name_length, position_offset, name = rest
     others = count - 1
-    lengths = np.ndarray((others,), '<u4', data, offset + 8, (stride,))
-    names = np.ndarray((others, name_length), np.uint8, data, offset + 12, (stride, 1))
+    # Annotated for numpy 1.26's stubs (Ubuntu 24.04's numpy), which cannot infer them.
+    lengths: np.ndarray = np.ndarray((others,), '<u4', data, offset + 8, (stride,))
+    names: np.ndarray = np.ndarray((others, name_length), np.uint8, data, offset + 12,
+                                   (stride, 1))
     if np.any(lengths != name_length + 1) or np.any(names != np.frombuffer(name, np.uint8)):
         return _converted_path_points(data, frame_id, max_poses)
     points = np.empty((count, 3))
