@@ -53,9 +53,11 @@ from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.can_trace import check_trace_file, open_traced_bus
 from snake_path_follower.hardware.drive_master import DriveMaster, IDLE
 from snake_path_follower.hardware.eds_check import check_config
+from snake_path_follower.hardware.object_layout import OPERATION_ENABLED
 from snake_path_follower.hardware.setpoints import (
     CommandError, parse_command, SetpointGenerator)
 from snake_path_follower.nodes.bus_parameters import declare_bus_config
+from snake_path_follower.nodes.conversions import FEED_JOINT, stamp_seconds
 from snake_path_follower.nodes.robot_parameters import (
     LATCHED_DESCRIPTION, TOPIC as DESCRIPTION_TOPIC)
 from snake_path_follower.nodes.spin import PARAMETER_ERRORS, run_node
@@ -334,7 +336,7 @@ class HardwareBridge(LifecycleNode):
 
     @staticmethod
     def _stamp(msg):
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = stamp_seconds(msg.header.stamp)
         return stamp if stamp > 0 else None
 
     def _ignored_unless_active(self, topic):
@@ -363,7 +365,7 @@ class HardwareBridge(LifecycleNode):
         if self._ignored_unless_active('feed_command'):
             return
         try:
-            position, velocity = parse_command(msg.name, msg.position, msg.velocity, ['feed'])
+            position, velocity = parse_command(msg.name, msg.position, msg.velocity, [FEED_JOINT])
         except CommandError as error:
             self._reject('feed_command', str(error))
             return
@@ -390,7 +392,7 @@ class HardwareBridge(LifecycleNode):
                 response.success = True
                 response.message = 'drives enabled; motion possible'
                 return response
-            if not request.data and all(s != 'OPERATION ENABLED'
+            if not request.data and all(s != OPERATION_ENABLED
                                         for s in snapshot.drive_state):
                 response.success = True
                 response.message = 'drives disabled'
@@ -403,7 +405,7 @@ class HardwareBridge(LifecycleNode):
         else:
             states = self.master.snapshot().drive_state
             response.message = ('timed out; still enabled: ' + ', '.join(
-                d.name for d, s in zip(self.config.drives, states) if s == 'OPERATION ENABLED'))
+                d.name for d, s in zip(self.config.drives, states) if s == OPERATION_ENABLED))
         self.get_logger().warning(f'~/enable: {response.message}')
         return response
 
@@ -451,7 +453,7 @@ class HardwareBridge(LifecycleNode):
         snapshot = self.master.snapshot()
         msg = JointState()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.name = self._joint_names + ['feed']
+        msg.name = self._joint_names + [FEED_JOINT]
         msg.position = [float(v) for v in snapshot.joint_positions] + [snapshot.feed]
         msg.velocity = [float(v) for v in snapshot.joint_velocities] + [snapshot.feed_velocity]
         self._state_publisher.publish(msg)
