@@ -15,7 +15,7 @@ from can_rig import FlakyBus, Rig, SteppedRig
 import numpy as np
 import pytest
 from ros_support import wait_for
-from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware import cia402, object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig
 
 
@@ -76,7 +76,7 @@ def test_start_up_configures_every_node_by_sdo_then_starts_them(rig):
 
 
 def _state(data):
-    return ol.decode_state(struct.unpack('<Hl', data)[0])
+    return cia402.decode_state(struct.unpack('<Hl', data)[0])
 
 
 def _target(data):

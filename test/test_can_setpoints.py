@@ -153,19 +153,6 @@ def test_config_rejects_what_the_bus_cannot_do():
     assert ol.interpolation_period(0.0005) == (5, -4)
 
 
-def test_state_decoding_and_controlword_walk():
-    for state, word in ol.STATUSWORD_OF_STATE.items():
-        assert ol.decode_state(word) == state
-        assert ol.decode_state(word | ol.SW_REMOTE | ol.SW_TARGET_REACHED) == state
-    walk = [ol.SWITCH_ON_DISABLED, ol.READY_TO_SWITCH_ON, ol.SWITCHED_ON, ol.OPERATION_ENABLED]
-    assert [ol.next_controlword(s, ol.GOAL_ENABLED) for s in walk] == [
-        ol.CW_SHUTDOWN, ol.CW_SWITCH_ON, ol.CW_ENABLE_OPERATION, ol.CW_ENABLE_OPERATION]
-    assert ol.next_controlword(ol.FAULT, ol.GOAL_ENABLED, 0) == ol.CW_FAULT_RESET
-    assert ol.next_controlword(ol.FAULT, ol.GOAL_ENABLED, ol.CW_FAULT_RESET) == 0
-    assert ol.next_controlword(ol.FAULT, ol.GOAL_DISABLED, 0) == 0
-    assert ol.next_controlword(ol.OPERATION_ENABLED, ol.GOAL_QUICK_STOP) == ol.CW_QUICK_STOP
-
-
 # --- setpoints the bridge can justify (issue 12): property tests over random commands -------
 
 LIMIT = math.radians(30.0)

@@ -31,7 +31,7 @@ Life cycle (the bridge's lifecycle transitions map onto it one to one):
 A boot-up message from a node after configure (powered up late, power cycled, reset: its object
 dictionary is back at the EDS defaults) makes it stale until it is configured (and, while
 active, started) again. The drive state machine is walked by PDO, all drives at once
-(`object_layout.next_controlword`), never by the blocking BaseNode402 setters.
+(`cia402.drive_command`), never by the blocking BaseNode402 setters.
 
 Safety: motion (setpoints from the SetpointGenerator) only while the goal is 'enabled', every
 drive reports OPERATION ENABLED and every node is healthy (heartbeat, TPDO fresh, no fault);
@@ -69,7 +69,7 @@ import canopen
 import numpy as np
 
 from snake_path_follower.core.kinematics import bending_of
-from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware import cia402, object_layout as ol
 from snake_path_follower.hardware.can_bus import (
     enlarge_receive_buffer, master_filters, open_bus)
 
@@ -766,8 +766,7 @@ class DriveMaster:
         with self._lock:
             goal = self._goal
             armed = self._fault_reset_armed
-            states = [ol.decode_state(d.statusword) if d.statusword is not None else ol.UNKNOWN
-                      for d in self.drives]
+            states = [cia402.state_of(d.statusword) for d in self.drives]
             positions = [d.position for d in self.drives]
             unhealthy = [n for n in self.drives + self.encoders if n.health != 'ok']
             bus_faults = list(self._bus_faults)
@@ -776,7 +775,7 @@ class DriveMaster:
             if goal == ol.GOAL_ENABLED and all_enabled:
                 self.log.info('all %d drives OPERATION ENABLED', len(states))
             self._last_goal = (goal, all_enabled)
-        if not any(s in (ol.FAULT, ol.FAULT_REACTION_ACTIVE) for s in states) and all_enabled:
+        if not any(cia402.is_fault(s) for s in states) and all_enabled:
             with self._lock:
                 self._fault_reset_armed = False
         motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy and not bus_faults
@@ -822,29 +821,9 @@ class DriveMaster:
             self._last_hold_reason = self._hold_reason
         frames = []
         for i, drive in enumerate(self.config.drives):
-            state = states[i]
-            drive_goal = goal
-            if state in (ol.FAULT, ol.FAULT_REACTION_ACTIVE) and not armed:
-                drive_goal = ol.GOAL_DISABLED
-            controlword = ol.next_controlword(state, drive_goal, self._controlwords[i])
-            previous = self._targets[i]
-            if counts is not None:
-                target = ol.clamp_int32(counts[i])
-            elif state == ol.OPERATION_ENABLED and previous is not None:
-                target = previous  # hold the last target
-            elif positions[i] is None:
-                target = previous if previous is not None else 0
-            elif previous is None:
-                target = positions[i]
-            else:
-                # A drive that does not follow its target: the target follows the drive, in
-                # steps within the speed limit (a drive that moved far, or a target left
-                # ahead by a stop, never makes a jump on the bus).
-                step = self._ramp_step[i]
-                target = int(previous + np.clip(positions[i] - previous, -step, step))
-            if state != ol.OPERATION_ENABLED and controlword == ol.CW_ENABLE_OPERATION \
-                    and positions[i] is not None and target != positions[i]:
-                controlword = ol.CW_SWITCH_ON  # enable once the target is where the drive is
+            controlword, target = cia402.drive_command(
+                states[i], goal, armed, self._controlwords[i], self._targets[i], positions[i],
+                None if counts is None else counts[i], self._ramp_step[i])
             self._controlwords[i] = controlword
             self._targets[i] = target
             frames.append((drive.rpdo_cob_id, ol.DRIVE_RPDO.pack(controlword, target)))
@@ -1047,11 +1026,11 @@ class DriveMaster:
                                or answered - node.pdo_answer > round(pdo_timeout
                                                                      / c.control_period)
                                or reference - node.pdo_time > pdo_timeout + BUS_SILENCE)
-                state = (ol.decode_state(node.statusword)
+                state = (cia402.decode_state(node.statusword)
                          if node.kind == 'drive' and node.statusword is not None else None)
                 if not node.configured:
                     health, level, message = 'stale', ERROR, node.config_error or 'not configured'
-                elif state in (ol.FAULT, ol.FAULT_REACTION_ACTIVE):
+                elif state is not None and cia402.is_fault(state):
                     health, level = 'fault', ERROR
                     message = f'fault: {state}, EMCY 0x{node.emcy_code:04X}'
                 elif node.emcy_code:  # an active error (EMCY 0x0000 = error reset)
@@ -1115,8 +1094,7 @@ class DriveMaster:
         with self._lock:
             nodes = [NodeStatus(**vars(node)) for node in self.drives + self.encoders]
             goal = self._goal
-            states = [ol.decode_state(d.statusword) if d.statusword is not None else ol.UNKNOWN
-                      for d in self.drives]
+            states = [cia402.state_of(d.statusword) for d in self.drives]
             raw = np.full(2 * n, np.nan)
             previous = np.full(2 * n, np.nan)
             dt = np.full(2 * n, np.nan)

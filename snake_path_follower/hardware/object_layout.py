@@ -145,18 +145,7 @@ QUICK_STOP_ACTIVE = 'QUICK STOP ACTIVE'
 FAULT_REACTION_ACTIVE = 'FAULT REACTION ACTIVE'
 FAULT = 'FAULT'
 UNKNOWN = 'UNKNOWN'
-
-# (mask, value, state) as in CiA 402 (the same table as canopen's BaseNode402).
-_STATE_TABLE = (
-    (0x4F, 0x00, NOT_READY_TO_SWITCH_ON),
-    (0x4F, 0x40, SWITCH_ON_DISABLED),
-    (0x6F, 0x21, READY_TO_SWITCH_ON),
-    (0x6F, 0x23, SWITCHED_ON),
-    (0x6F, 0x27, OPERATION_ENABLED),
-    (0x6F, 0x07, QUICK_STOP_ACTIVE),
-    (0x4F, 0x0F, FAULT_REACTION_ACTIVE),
-    (0x4F, 0x08, FAULT),
-)
+# (Decoding a statusword and walking the states: `cia402`, on canopen's State402 table.)
 
 # Statusword a simulated drive reports in each state (voltage and remote bits set).
 STATUSWORD_OF_STATE = {
@@ -224,53 +213,6 @@ ENCODER_REQUIREMENTS = (
     (JOINT_ANGLE, 1, _I32, 'r', 'tpdo', 'pitch, every encoder_sync_divider-th SYNC'),
     (JOINT_ANGLE, 2, _I32, 'r', 'tpdo', 'yaw, every encoder_sync_divider-th SYNC'),
 )
-
-
-def decode_state(statusword):
-    """Return the CiA 402 state name of a statusword."""
-    for mask, value, state in _STATE_TABLE:
-        if statusword & mask == value:
-            return state
-    return UNKNOWN
-
-
-def next_controlword(state, goal, previous_controlword=0):
-    """
-    Controlword that moves a drive in `state` one transition towards `goal`.
-
-    Sent in the RPDO every control period while the statusword (TPDO) is watched, this walks
-    all drives through the state machine at once, one transition per period: enabled =
-    SWITCH ON DISABLED -> shutdown -> READY TO SWITCH ON -> switch on -> SWITCHED ON -> enable
-    operation -> OPERATION ENABLED; a FAULT is reset by a rising edge of bit 7 (the controlword
-    alternates 0x00 / 0x80); QUICK STOP ACTIVE is left through disable voltage.
-    disabled = shutdown (READY TO SWITCH ON, power stage off); quick_stop = quick stop command
-    from OPERATION ENABLED (the drive then ramps down and goes to SWITCH ON DISABLED).
-    """
-    if goal == GOAL_QUICK_STOP:
-        if state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE):
-            return CW_QUICK_STOP
-        return CW_DISABLE_VOLTAGE
-    if state in (FAULT, FAULT_REACTION_ACTIVE):
-        if goal != GOAL_ENABLED or state == FAULT_REACTION_ACTIVE:
-            return CW_DISABLE_VOLTAGE
-        # Rising edge on bit 7: alternate between 0 and fault reset.
-        if previous_controlword & CW_BIT_FAULT_RESET:
-            return CW_DISABLE_VOLTAGE
-        return CW_FAULT_RESET
-    if goal == GOAL_DISABLED:
-        if state == QUICK_STOP_ACTIVE:
-            return CW_QUICK_STOP  # let the ramp finish; the drive then disables itself
-        return CW_SHUTDOWN
-    # goal enabled
-    if state == SWITCH_ON_DISABLED:
-        return CW_SHUTDOWN
-    if state == READY_TO_SWITCH_ON:
-        return CW_SWITCH_ON
-    if state in (SWITCHED_ON, OPERATION_ENABLED):
-        return CW_ENABLE_OPERATION
-    if state == QUICK_STOP_ACTIVE:
-        return CW_DISABLE_VOLTAGE
-    return CW_SHUTDOWN  # NOT READY TO SWITCH ON / UNKNOWN: wait in a harmless command
 
 
 def mapping_entry(index, subindex, bits):
