@@ -25,7 +25,7 @@ import numpy as np
 
 from snake_path_follower.core.kinematics import joint_names
 from snake_path_follower.hardware import object_layout as ol
-from snake_path_follower.hardware.cable_model import DriveLimits
+from snake_path_follower.hardware.cable_model import DriveLimits, EncoderScaling
 # ConfigError (an invalid hardware value, with the parameter's name) is defined once, beside
 # the robot description; the hardware and the bridge import it from here too.
 from snake_path_follower.robot_description import (
@@ -134,6 +134,11 @@ class BusConfig:
 
     def feed_scaling(self):
         return self.robot.feed_scaling()
+
+    def encoder_scaling(self):
+        """Return the EncoderScaling of every encoder channel (planner order)."""
+        return EncoderScaling(self.encoder_counts_per_rad, self.encoder_directions,
+                              self.encoder_zero_offsets)
 
     def drive_limits(self):
         """Return the DriveLimits of all drives (counts), from cable_travel and feed_travel."""

@@ -319,6 +319,51 @@ class FeedScaling:
         return (np.asarray(counts, dtype=float) - self.zero_offset) / (
             self.direction * self.counts_per_metre)
 
+    def to_velocity(self, count_change, interval):
+        """Return the feed velocity (m/s) of a change of counts over `interval` seconds."""
+        return count_change / (self.direction * self.counts_per_metre) / interval
+
+
+class EncoderScaling:
+    """
+    Joint encoder counts <-> joint angles (rad), channels in planner order.
+
+    angle = direction * (counts - zero_offset) / counts_per_rad, per channel (pitch_1, yaw_1,
+    pitch_2, ...); the one place this conversion is written (master and simulated robot).
+    """
+
+    def __init__(self, counts_per_rad, directions, zero_offsets):
+        """Store the scale; `directions` and `zero_offsets` have one value per channel."""
+        if not counts_per_rad > 0.0:
+            raise ValueError('counts_per_rad must be positive')
+        self.counts_per_rad = float(counts_per_rad)
+        self.directions = np.asarray(directions, dtype=float)
+        self.zero_offsets = np.asarray(zero_offsets, dtype=float)
+        if self.directions.shape != self.zero_offsets.shape:
+            raise ValueError('one direction and one zero offset per encoder channel')
+
+    def to_angles(self, counts):
+        """Return the joint angles (rad) of encoder counts (NaN stays NaN)."""
+        return self.directions * (np.asarray(counts, dtype=float) - self.zero_offsets) \
+            / self.counts_per_rad
+
+    def to_counts(self, angles):
+        """Return the encoder counts of joint angles (rad); the inverse of to_angles."""
+        return self.zero_offsets + self.directions * np.asarray(angles, dtype=float) \
+            * self.counts_per_rad
+
+    def to_rates(self, count_changes, intervals):
+        """Return joint velocities (rad/s) of count changes over intervals (s); 0 where <= 0."""
+        count_changes = np.asarray(count_changes, dtype=float)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            rates = np.where(intervals > 0, self.directions * count_changes
+                             / self.counts_per_rad / intervals, 0.0)
+        return np.nan_to_num(rates)
+
+    def rezeroed(self, counts):
+        """Return this scaling with `counts` as the new zero (angle 0 at these counts)."""
+        return EncoderScaling(self.counts_per_rad, self.directions, counts)
+
 
 class DriveLimits:
     """Travel limits of a drive in counts (scalars or arrays, element-wise)."""

@@ -226,8 +226,7 @@ class DriveMaster:
         self.largest_receive_delay = 0.0
         self.largest_frame_gap = 0.0
         self._health_callbacks = []
-        self._encoder_sign = np.asarray(config.encoder_directions, dtype=float)
-        self._encoder_zero = np.asarray(config.encoder_zero_offsets, dtype=float)
+        self._encoder_scaling = config.encoder_scaling()  # zero() moves its zero
         self.drives = [NodeStatus(d.name, d.node_id, 'drive') for d in config.drives]
         self.encoders = [NodeStatus(e.name, e.node_id, 'encoder') for e in config.encoders]
         self.cycles = 0
@@ -481,8 +480,7 @@ class DriveMaster:
             if tolerance is not None:
                 raw = np.empty(2 * len(self.encoders))
                 raw[0::2], raw[1::2] = pitch, yaw
-                angles = self._encoder_sign * (raw - self._encoder_zero) \
-                    / self.config.encoder_counts_per_rad
+                angles = self._encoder_scaling.to_angles(raw)
                 bending = bending_of(angles[0::2], angles[1::2])
                 if np.any(bending > tolerance):
                     bent = ', '.join(
@@ -494,7 +492,7 @@ class DriveMaster:
                         f'{tolerance:.4f} rad at {bent} rad); straighten the snake first')
             zero = np.empty(2 * len(self.encoders))
             zero[0::2], zero[1::2] = pitch, yaw
-            self._encoder_zero = zero
+            self._encoder_scaling = self._encoder_scaling.rezeroed(zero)
             cable_zero = self.generator.zero_cables(np.asarray(counts[:-1] + [0], dtype=float))
             for i, drive in enumerate(self.drives[:-1]):
                 if self._targets[i] is not None:
@@ -893,8 +891,8 @@ class DriveMaster:
                 if e.pitch is not None and e.pdo_time is not None:
                     raw[2 * j], raw[2 * j + 1] = e.pitch, e.yaw
                     times[2 * j:2 * j + 2] = e.pdo_time
-            zero = self._encoder_zero.copy()
-        return (self._encoder_sign * (raw - zero) / self.config.encoder_counts_per_rad, times)
+            scaling = self._encoder_scaling
+        return scaling.to_angles(raw), times
 
     def _setpoint_time(self, now):
         """
@@ -1112,23 +1110,20 @@ class DriveMaster:
                                         self.config.control_period)
                        if feed_drive.previous_pdo_time is not None
                        and now - feed_drive.pdo_time <= self.config.drive_timeout else None)
-            zero, sign = self._encoder_zero.copy(), self._encoder_sign
+            encoder_scaling = self._encoder_scaling
             times = [e.pdo_time for e in self.encoders if e.pdo_time is not None]
             bus_faults = list(self._bus_faults)
             sync_errors, rpdo_errors = self._sync_errors, self._rpdo_errors
             receive_delay, frame_gap = self.largest_receive_delay, self.largest_frame_gap
-        scale = 1.0 / self.config.encoder_counts_per_rad
-        joints = sign * (raw - zero) * scale
-        with np.errstate(invalid='ignore', divide='ignore'):
-            velocities = np.where(dt > 0, sign * (raw - previous) * scale / dt, 0.0)
-        velocities = np.nan_to_num(velocities)
+        joints = encoder_scaling.to_angles(raw)
+        velocities = encoder_scaling.to_rates(raw - previous, dt)
         feed_scaling = self.generator.feed_scaling
         feed = float(feed_scaling.to_position(feed_counts)) if feed_counts is not None else \
             float('nan')
         feed_velocity = 0.0
         if feed_previous is not None and feed_dt:
-            feed_velocity = float((feed_counts - feed_previous) / (
-                feed_scaling.direction * feed_scaling.counts_per_metre) / feed_dt)
+            feed_velocity = float(feed_scaling.to_velocity(feed_counts - feed_previous,
+                                                           feed_dt))
         return Snapshot(
             time=now, nodes=nodes, drive_state=states, goal=goal,
             motion_allowed=self._motion_was_allowed, hold_reason=self._hold_reason,

@@ -51,6 +51,7 @@ class MockRobot:
         self.model = config.cable_model()
         scalings = config.servo_scalings()
         feed = config.feed_scaling()
+        self._encoder_scaling = config.encoder_scaling()
         # The robot's true drive trains: the configured scaling at start (zeroing in the
         # master changes only the master's offsets).
         self._zero = np.array([s.zero_offset for s in scalings] + [feed.zero_offset])
@@ -202,10 +203,8 @@ class MockRobot:
         except ValueError:
             pass  # keep the last angles (lengths no pose can produce)
         pitch, yaw = self.joint_angles
-        sign = np.asarray(self.config.encoder_directions, dtype=float)
-        zero = np.asarray(self.config.encoder_zero_offsets, dtype=float)
         angles = np.empty(2 * n)
         angles[0::2], angles[1::2] = pitch, yaw
-        counts = zero + sign * angles * self.config.encoder_counts_per_rad
+        counts = self._encoder_scaling.to_counts(angles)
         for j, encoder in enumerate(self.encoders):
             encoder.set_angles(counts[2 * j], counts[2 * j + 1])
