@@ -316,3 +316,20 @@ def test_nodes_that_do_not_answer_are_reported_and_nothing_moves():
         assert not snapshot.motion_allowed
     finally:
         rig.close()
+
+
+def test_tpdos_are_decoded_by_the_master_alone_heartbeats_and_emcys_by_canopen():
+    rig = SteppedRig()
+    try:
+        network = rig.master.network
+        for entry in rig.config.drives + rig.config.encoders:
+            node = network[entry.node_id]
+            tpdo = network.subscribers[entry.tpdo_cob_id]
+            assert len(tpdo) == 1 and node.tpdo[1].on_message not in tpdo  # issue #13: CPU
+            assert network.subscribers[ol.HEARTBEAT_BASE + entry.node_id] == [
+                node.nmt.on_heartbeat]
+            assert network.subscribers[ol.EMCY_BASE + entry.node_id] == [node.emcy.on_emcy]
+        rig.sync(3)
+        assert rig.master.snapshot().nodes[0].heartbeat_time is not None
+    finally:
+        rig.close()
