@@ -13,6 +13,7 @@ The master and the simulated robot open their bus here, so the code that runs on
 """
 
 import socket
+from typing import Any, Dict
 
 import can
 
@@ -76,7 +77,7 @@ def enlarge_receive_buffer(bus: can.BusABC) -> None:
 
 def open_bus(interface: str, channel: str, bitrate: int, udp_port: int) -> can.BusABC:
     """Return a python-can Bus (receive buffer enlarged); raise CanInitializationError why."""
-    options = {}
+    options: Dict[str, Any] = {}
     if interface == 'udp_multicast':
         options['port'] = int(udp_port)
         options['fd'] = False  # classic CAN frames only, as on the robot's bus

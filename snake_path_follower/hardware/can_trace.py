@@ -15,6 +15,7 @@ past this bus, unseen. Tracing is for diagnosis; leave it off for the kernel-tim
 import os
 import threading
 import time
+from typing import Optional
 
 import can
 from snake_path_follower.hardware.can_bus import open_bus
@@ -42,7 +43,7 @@ class TracedBus(can.BusABC):
         check_trace_file(filename)
         self.bus = bus
         self.filename = filename
-        self._writer = can.Logger(filename)
+        self._writer: Optional[can.Listener] = can.Logger(filename)
         self._write_lock = threading.Lock()
         self._sent_ids = set()
         self.frames = 0

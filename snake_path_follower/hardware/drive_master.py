@@ -88,7 +88,7 @@ from snake_path_follower.hardware.can_bus import (
 from snake_path_follower.hardware.event_log import EventLog, IDLE
 from snake_path_follower.hardware.node_config import configure_drive, configure_encoder
 from snake_path_follower.hardware.node_health import (
-    BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, WARN)
+    BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, sample_interval, WARN)
 
 __all__ = ['BUS_SILENCE', 'DriveMaster', 'ERROR', 'FAILING_CYCLES', 'IDLE', 'NodeStatus', 'OK',
            'SETTLE_TIMEOUT', 'Snapshot', 'WARN']
@@ -497,6 +497,7 @@ class DriveMaster:
         """
         assert self.network is not None  # configured
         node = self.network[status.node_id]
+        assert isinstance(node, canopen.RemoteNode)  # configure() adds only RemoteNodes
         for attempt in range(3):
             with self._lock:
                 boots = status.boots
@@ -919,15 +920,12 @@ class DriveMaster:
                     raw[2 * j], raw[2 * j + 1] = e.pitch, e.yaw
                 if e.previous_pitch is not None:
                     previous[2 * j], previous[2 * j + 1] = e.previous_pitch, e.previous_yaw
-                    if now - e.pdo_time <= c.encoder_timeout:  # else: stale, 0
-                        dt[2 * j:2 * j + 2] = _sample_interval(
-                            e.pdo_time - e.previous_pdo_time, encoder_period)
+                    interval = sample_interval(e, now, encoder_period, c.encoder_timeout)
+                    if interval is not None:  # else: stale, 0
+                        dt[2 * j:2 * j + 2] = interval
             feed_drive = health.drives[-1]
             feed_counts, feed_previous = feed_drive.position, feed_drive.previous_position
-            feed_dt = (_sample_interval(feed_drive.pdo_time - feed_drive.previous_pdo_time,
-                                        c.control_period)
-                       if feed_drive.previous_pdo_time is not None
-                       and now - feed_drive.pdo_time <= c.drive_timeout else None)
+            feed_dt = sample_interval(feed_drive, now, c.control_period, c.drive_timeout)
             times = [e.pdo_time for e in health.encoders if e.pdo_time is not None]
             encoder_scaling = self._encoder_scaling
             copied: Dict[str, Any] = {
@@ -943,7 +941,7 @@ class DriveMaster:
         feed = float(feed_scaling.to_position(feed_counts)) if feed_counts is not None else \
             float('nan')
         feed_velocity = 0.0
-        if feed_previous is not None and feed_dt:
+        if feed_counts is not None and feed_previous is not None and feed_dt:
             feed_velocity = float(feed_scaling.to_velocity(feed_counts - feed_previous,
                                                            feed_dt))
         return Snapshot(
@@ -964,13 +962,3 @@ class DriveMaster:
         """Return the largest time (s) from a frame's receipt to its processing."""
         with self._lock:
             return self._health.largest_receive_delay
-
-
-def _sample_interval(received_gap: float, period: float) -> float:
-    """
-    Time between two synchronous samples: a whole number of SYNC-derived periods.
-
-    The devices sample at the SYNC, so the true interval is a multiple of the period; the
-    receive times only tell how many periods (their jitter would make velocity spikes).
-    """
-    return max(1, round(received_gap / period)) * period

@@ -222,3 +222,18 @@ class NodeHealth:
         if node.nmt_state != ol.NMT_STATE_OPERATIONAL and not grace:
             return 'stale', ERROR, f'NMT state 0x{node.nmt_state:02X}, not operational'
         return 'ok', OK, state.lower() if state else 'ok'
+
+
+def sample_interval(status: NodeStatus, now: float, period: float,
+                    timeout: float) -> Optional[float]:
+    """
+    Return the time between a node's last two synchronous samples; None if stale or unknown.
+
+    The devices sample at the SYNC, so the true interval is a whole number of SYNC-derived
+    periods; the receive times only tell how many (their jitter would make velocity spikes).
+    A node whose last TPDO is older than `timeout` has no interval (its velocity is 0).
+    """
+    if status.pdo_time is None or status.previous_pdo_time is None \
+            or now - status.pdo_time > timeout:
+        return None
+    return max(1, round((status.pdo_time - status.previous_pdo_time) / period)) * period

@@ -207,7 +207,7 @@ class SimulatedDevice(canopen.LocalNode):
         super().__init__(node_id, object_dictionary)
         self.lock = lock
         self._variables = {}
-        self.nmt = _DeviceNmt(self)
+        self.nmt: _DeviceNmt = _DeviceNmt(self)
         self.sdo = _DeviceSdoServer(ol.SDO_RX_BASE + node_id, ol.SDO_TX_BASE + node_id, self)
         self.rpdos = [_Pdo(self, n, True) for n in range(1, _PDO_PAIRS + 1)
                       if ol.RPDO1_COMMUNICATION + n - 1 in self.object_dictionary]
@@ -361,11 +361,12 @@ class SimulatedDevice(canopen.LocalNode):
                     self.reset_application()
                 for pdo in self.rpdos + self.tpdos:
                     pdo.refresh()
-                self.emcy.cob_id = self.value(ol.COB_ID_EMCY, 0, ol.EMCY_BASE + self.id) & 0x7FF
+                node_id: int = self.id  # type: ignore[assignment] # a device has an id
+                self.emcy.cob_id = self.value(ol.COB_ID_EMCY, 0, ol.EMCY_BASE + node_id) & 0x7FF
                 self._subscribe_rpdos()
                 try:
-                    self.network.send_message(ol.HEARTBEAT_BASE + self.id,
-                                              [ol.NMT_STATE_BOOTUP])
+                    self.network.send_message(ol.HEARTBEAT_BASE + node_id,
+                                              bytes([ol.NMT_STATE_BOOTUP]))
                 except can.CanError:
                     pass  # a real device drops a frame it cannot send
                 self.nmt.enter(ol.NMT_STATE_PRE_OPERATIONAL)
