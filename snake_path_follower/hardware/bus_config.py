@@ -19,13 +19,14 @@ connection set by default).
 
 from dataclasses import dataclass, field
 import math
-from typing import List
+from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
 from snake_path_follower.core.kinematics import joint_names
 from snake_path_follower.hardware import object_layout as ol
-from snake_path_follower.hardware.cable_model import DriveLimits, EncoderScaling
+from snake_path_follower.hardware.cable_model import (
+    CableModel, DriveLimits, EncoderScaling, FeedScaling, ServoScaling)
 # ConfigError (an invalid hardware value, with the parameter's name) is defined once, beside
 # the robot description; the hardware and the bridge import it from here too.
 from snake_path_follower.robot_description import (
@@ -104,48 +105,48 @@ class BusConfig:
         raise AttributeError(name)
 
     @property
-    def n_sections(self):
+    def n_sections(self) -> int:
         return len(self.values['link_lengths'])
 
     @property
-    def n_cables(self):
+    def n_cables(self) -> int:
         return 3 * self.n_sections
 
     @property
-    def joint_names(self):
+    def joint_names(self) -> List[str]:
         """Names in the planner's order: joint_1_pitch, joint_1_yaw, joint_2_pitch, ..."""
         return joint_names(self.n_sections)
 
     @property
-    def robot(self):
+    def robot(self) -> RobotDescription:
         """Return the RobotDescription this configuration was built from."""
         return self.__dict__['description']
 
     @property
-    def joint_limits(self):
+    def joint_limits(self) -> np.ndarray:
         return np.array(self.robot.joint_limits, dtype=float)
 
-    def cable_model(self):
+    def cable_model(self) -> CableModel:
         return self.robot.cable_model()
 
-    def servo_scalings(self):
+    def servo_scalings(self) -> List[ServoScaling]:
         """One ServoScaling per cable drive (in drive order)."""
         return self.robot.servo_scalings()
 
-    def feed_scaling(self):
+    def feed_scaling(self) -> FeedScaling:
         return self.robot.feed_scaling()
 
-    def encoder_scaling(self):
+    def encoder_scaling(self) -> EncoderScaling:
         """Return the EncoderScaling of every encoder channel (planner order)."""
         return EncoderScaling(self.encoder_counts_per_rad, self.encoder_directions,
                               self.encoder_zero_offsets)
 
-    def drive_limits(self):
+    def drive_limits(self) -> DriveLimits:
         """Return the DriveLimits of all drives (counts), from cable_travel and feed_travel."""
         return DriveLimits([d.min_counts for d in self.drives],
                            [d.max_counts for d in self.drives])
 
-    def bus_load(self):
+    def bus_load(self) -> Dict[str, Any]:
         """
         Frames and worst-case bus load per control period of this layout.
 
@@ -170,7 +171,7 @@ class BusConfig:
                 'by_kind': per_cycle}
 
     @classmethod
-    def from_dict(cls, given=None):
+    def from_dict(cls, given: Optional[Mapping[str, Any]] = None) -> 'BusConfig':
         """
         Validate `given` and derive drives and encoders; raise ConfigError if it cannot be used.
 
@@ -190,7 +191,8 @@ class BusConfig:
             description, {key: value for key, value in given.items() if key in DEFAULTS})
 
     @classmethod
-    def from_description(cls, description, settings=None):
+    def from_description(cls, description: RobotDescription,
+                         settings: Optional[Mapping[str, Any]] = None) -> 'BusConfig':
         """Validate the bus `settings` (DEFAULTS names) for `description`; derive the rest."""
         settings = dict(settings or {})
         unknown = sorted(set(settings) - set(DEFAULTS))

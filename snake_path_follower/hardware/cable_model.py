@@ -32,8 +32,10 @@ position into drive counts; DriveLimits clamps counts to a drive's travel.
 """
 
 import math
+from typing import Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from snake_path_follower.core.kinematics import joint_rotation
 
@@ -89,8 +91,8 @@ def _crossing_lengths(pitch, yaw, radius, offset, cos_psi, sin_psi):
 class CableModel:
     """Exact cable lengths of a snake whose sections are each bent by three cables."""
 
-    def __init__(self, n_sections, hole_radius, disk_offset, section_phase,
-                 link_lengths=DEFAULT_LINK_LENGTH):
+    def __init__(self, n_sections: int, hole_radius: ArrayLike, disk_offset: ArrayLike,
+                 section_phase: ArrayLike, link_lengths: ArrayLike = DEFAULT_LINK_LENGTH) -> None:
         """
         Build the model; parameters are scalars (all sections alike) or one value per section.
 
@@ -133,11 +135,12 @@ class CableModel:
         self._straight = (np.cumsum(2.0 * self.disk_offset) + self._interior_lengths)[:, None] \
             * np.ones(CABLES_PER_SECTION)
 
-    def straight_lengths(self):
+    def straight_lengths(self) -> np.ndarray:
         """Lengths of all cables (n, 3) when the body is straight (m)."""
         return self._straight.copy()
 
-    def crossing_length(self, joint, section, cable, pitch, yaw):
+    def crossing_length(self, joint: int, section: int, cable: int, pitch: float,
+                        yaw: float) -> float:
         """Length of one cable's segment across one joint, by rotation matrix (reference)."""
         r = self.hole_radius[section]
         h = self.disk_offset[joint]
@@ -146,7 +149,7 @@ class CableModel:
         q_before = np.array([-h, r * math.cos(psi), r * math.sin(psi)])
         return float(np.linalg.norm(joint_rotation(pitch, yaw) @ q_after - q_before))
 
-    def cable_lengths(self, pitch, yaw):
+    def cable_lengths(self, pitch: ArrayLike, yaw: ArrayLike) -> np.ndarray:
         """
         Lengths of all cables (m) for the joint angles.
 
@@ -165,11 +168,12 @@ class CableModel:
         crossing = np.sum(np.where(self._crosses[:, :, None], segments, 0.0), axis=-3)
         return crossing + self._interior_lengths[:, None]
 
-    def length_changes(self, pitch, yaw):
+    def length_changes(self, pitch: ArrayLike, yaw: ArrayLike) -> np.ndarray:
         """Cable lengths minus their straight lengths (..., n, 3); negative = pulled in."""
         return self.cable_lengths(pitch, yaw) - self._straight
 
-    def joint_angles(self, lengths, tolerance=1e-13, max_iterations=20):
+    def joint_angles(self, lengths: ArrayLike, tolerance: float = 1e-13,
+                     max_iterations: int = 20) -> Tuple[np.ndarray, np.ndarray]:
         """
         Joint angles (pitch, yaw), each (n,), from the lengths of all cables (n, 3).
 
@@ -267,8 +271,8 @@ class ServoScaling:
     floats (exact round trip); round them (np.rint) where they go onto the bus.
     """
 
-    def __init__(self, pulley_radius, gear_ratio, counts_per_rev, direction=1, zero_offset=0.0,
-                 pretension=0.0):
+    def __init__(self, pulley_radius: float, gear_ratio: float, counts_per_rev: float,
+                 direction: int = 1, zero_offset: float = 0.0, pretension: float = 0.0) -> None:
         """Store the drive train of one servo (see the class docstring for the formula)."""
         if not pulley_radius > 0.0 or not gear_ratio > 0.0 or not counts_per_rev > 0:
             raise ValueError('pulley_radius, gear_ratio and counts_per_rev must be positive')
@@ -281,12 +285,12 @@ class ServoScaling:
         self.counts_per_metre = (self.gear_ratio * self.counts_per_rev
                                  / (2.0 * math.pi * self.pulley_radius))
 
-    def to_counts(self, length_change):
+    def to_counts(self, length_change: ArrayLike) -> np.ndarray:
         """Servo counts for a cable length change (m); arrays work element-wise."""
         taken_up = self.pretension - np.asarray(length_change, dtype=float)
         return self.zero_offset + self.direction * self.counts_per_metre * taken_up
 
-    def to_length_change(self, counts):
+    def to_length_change(self, counts: ArrayLike) -> np.ndarray:
         """Cable length change (m) for servo counts; the inverse of to_counts."""
         taken_up = (np.asarray(counts, dtype=float) - self.zero_offset) / (
             self.direction * self.counts_per_metre)
@@ -301,7 +305,8 @@ class FeedScaling:
     feed axis (m, +x of snake_base).
     """
 
-    def __init__(self, counts_per_metre, direction=1, zero_offset=0.0):
+    def __init__(self, counts_per_metre: float, direction: int = 1,
+                 zero_offset: float = 0.0) -> None:
         """Store the feed drive's scale."""
         if not counts_per_metre > 0.0:
             raise ValueError('counts_per_metre must be positive')
@@ -309,17 +314,17 @@ class FeedScaling:
         self.direction = _direction(direction)
         self.zero_offset = float(zero_offset)
 
-    def to_counts(self, x):
+    def to_counts(self, x: ArrayLike) -> np.ndarray:
         """Feed drive counts for the base displacement x (m)."""
         return self.zero_offset + self.direction * self.counts_per_metre * np.asarray(
             x, dtype=float)
 
-    def to_position(self, counts):
+    def to_position(self, counts: ArrayLike) -> np.ndarray:
         """Return the base displacement (m) for feed drive counts; the inverse of to_counts."""
         return (np.asarray(counts, dtype=float) - self.zero_offset) / (
             self.direction * self.counts_per_metre)
 
-    def to_velocity(self, count_change, interval):
+    def to_velocity(self, count_change: float, interval: float) -> float:
         """Return the feed velocity (m/s) of a change of counts over `interval` seconds."""
         return count_change / (self.direction * self.counts_per_metre) / interval
 
@@ -332,7 +337,8 @@ class EncoderScaling:
     pitch_2, ...); the one place this conversion is written (master and simulated robot).
     """
 
-    def __init__(self, counts_per_rad, directions, zero_offsets):
+    def __init__(self, counts_per_rad: float, directions: ArrayLike,
+                 zero_offsets: ArrayLike) -> None:
         """Store the scale; `directions` and `zero_offsets` have one value per channel."""
         if not counts_per_rad > 0.0:
             raise ValueError('counts_per_rad must be positive')
@@ -342,17 +348,17 @@ class EncoderScaling:
         if self.directions.shape != self.zero_offsets.shape:
             raise ValueError('one direction and one zero offset per encoder channel')
 
-    def to_angles(self, counts):
+    def to_angles(self, counts: ArrayLike) -> np.ndarray:
         """Return the joint angles (rad) of encoder counts (NaN stays NaN)."""
         return self.directions * (np.asarray(counts, dtype=float) - self.zero_offsets) \
             / self.counts_per_rad
 
-    def to_counts(self, angles):
+    def to_counts(self, angles: ArrayLike) -> np.ndarray:
         """Return the encoder counts of joint angles (rad); the inverse of to_angles."""
         return self.zero_offsets + self.directions * np.asarray(angles, dtype=float) \
             * self.counts_per_rad
 
-    def to_rates(self, count_changes, intervals):
+    def to_rates(self, count_changes: ArrayLike, intervals: np.ndarray) -> np.ndarray:
         """Return joint velocities (rad/s) of count changes over intervals (s); 0 where <= 0."""
         count_changes = np.asarray(count_changes, dtype=float)
         with np.errstate(invalid='ignore', divide='ignore'):
@@ -360,7 +366,7 @@ class EncoderScaling:
                              / self.counts_per_rad / intervals, 0.0)
         return np.nan_to_num(rates)
 
-    def rezeroed(self, counts):
+    def rezeroed(self, counts: ArrayLike) -> 'EncoderScaling':
         """Return this scaling with `counts` as the new zero (angle 0 at these counts)."""
         return EncoderScaling(self.counts_per_rad, self.directions, counts)
 
@@ -368,18 +374,18 @@ class EncoderScaling:
 class DriveLimits:
     """Travel limits of a drive in counts (scalars or arrays, element-wise)."""
 
-    def __init__(self, min_counts, max_counts):
+    def __init__(self, min_counts: ArrayLike, max_counts: ArrayLike) -> None:
         """Store the limits; min must not exceed max."""
         self.min_counts = np.asarray(min_counts, dtype=float)
         self.max_counts = np.asarray(max_counts, dtype=float)
         if np.any(self.min_counts > self.max_counts):
             raise ValueError('min_counts must not exceed max_counts')
 
-    def contains(self, counts):
+    def contains(self, counts: ArrayLike) -> np.ndarray:
         """Return True where counts are within the travel (inclusive)."""
         counts = np.asarray(counts, dtype=float)
         return (counts >= self.min_counts) & (counts <= self.max_counts)
 
-    def clamp(self, counts):
+    def clamp(self, counts: ArrayLike) -> np.ndarray:
         """Return the counts limited to the travel."""
         return np.clip(np.asarray(counts, dtype=float), self.min_counts, self.max_counts)

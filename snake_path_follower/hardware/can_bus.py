@@ -31,7 +31,7 @@ def _exactly(cob_id):
     return {'can_id': cob_id, 'can_mask': 0x7FF, 'extended': False}
 
 
-def master_filters(config) -> list:
+def master_filters(config: Any) -> list:
     """
     Return the frames the master consumes: drive and encoder TPDOs, EMCY, SDO, heartbeats.
 
@@ -45,7 +45,7 @@ def master_filters(config) -> list:
                                                     ol.HEARTBEAT_BASE})]
 
 
-def device_filters(config) -> list:
+def device_filters(config: Any) -> list:
     """Return the frames the simulated devices consume: NMT, SYNC, RPDOs, SDO requests."""
     rpdo = {d.rpdo_cob_id & _FUNCTION for d in config.drives}
     return [_exactly(ol.NMT_COB_ID), _exactly(ol.SYNC_COB_ID)] + [

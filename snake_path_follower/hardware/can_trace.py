@@ -15,7 +15,7 @@ past this bus, unseen. Tracing is for diagnosis; leave it off for the kernel-tim
 import os
 import threading
 import time
-from typing import Optional
+from typing import Any, Optional, Set, Type
 
 import can
 from snake_path_follower.hardware.can_bus import open_bus
@@ -24,7 +24,7 @@ from snake_path_follower.hardware.can_bus import open_bus
 TRACE_FORMATS = ('.log', '.asc', '.blf')
 
 
-def check_trace_file(filename, error=ValueError):
+def check_trace_file(filename: str, error: Type[Exception] = ValueError) -> None:
     """Raise `error` unless `filename` has a trace format's suffix and a folder to go in."""
     suffix = os.path.splitext(filename)[1].lower()
     if suffix not in TRACE_FORMATS:
@@ -38,14 +38,14 @@ def check_trace_file(filename, error=ValueError):
 class TracedBus(can.BusABC):
     """A python-can bus that writes every frame through it to a python-can logger."""
 
-    def __init__(self, bus, filename):
+    def __init__(self, bus: can.BusABC, filename: str) -> None:
         """Trace `bus` (which this object owns from now on) into `filename`."""
         check_trace_file(filename)
         self.bus = bus
         self.filename = filename
         self._writer: Optional[can.Listener] = can.Logger(filename)
         self._write_lock = threading.Lock()
-        self._sent_ids = set()
+        self._sent_ids: Set[int] = set()
         self.frames = 0
         super().__init__(channel=getattr(bus, 'channel_info', 'traced'))
         self.channel_info = f'traced {getattr(bus, "channel_info", "bus")}'
@@ -66,7 +66,7 @@ class TracedBus(can.BusABC):
         # has every frame; BusABC.recv applies them to what goes on to the reader.
         return msg, False
 
-    def send(self, msg, timeout=None):
+    def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
         """Send through the wrapped bus, then trace the frame as sent now (direction Tx)."""
         self._sent_ids.add(msg.arbitration_id)  # before sending: its echo may come at once
         self.bus.send(msg, timeout)
@@ -76,7 +76,7 @@ class TracedBus(can.BusABC):
             is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=msg.data, is_fd=msg.is_fd,
             bitrate_switch=msg.bitrate_switch, is_rx=False, channel=msg.channel))
 
-    def shutdown(self):
+    def shutdown(self) -> None:
         """Stop periodic sends, close the wrapped bus, then complete the trace file."""
         super().shutdown()
         self.bus.shutdown()
@@ -86,7 +86,7 @@ class TracedBus(can.BusABC):
             writer.stop()
 
 
-def open_traced_bus(config, filename):
+def open_traced_bus(config: Any, filename: str) -> 'TracedBus':
     """Open the bus of a BusConfig as DriveMaster would (can_bus.open_bus), traced."""
     check_trace_file(filename)
     return TracedBus(open_bus(config.interface, config.channel, config.bitrate,

@@ -83,12 +83,14 @@ import numpy as np
 
 from snake_path_follower.core.kinematics import bending_of
 from snake_path_follower.hardware import canopen_adapter, cia402, object_layout as ol
+from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.can_bus import (
     enlarge_receive_buffer, master_filters, open_bus)
 from snake_path_follower.hardware.event_log import EventLog, IDLE
 from snake_path_follower.hardware.node_config import configure_drive, configure_encoder
 from snake_path_follower.hardware.node_health import (
     BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, sample_interval, WARN)
+from snake_path_follower.hardware.setpoints import SetpointGenerator
 
 __all__ = ['BUS_SILENCE', 'DriveMaster', 'ERROR', 'FAILING_CYCLES', 'IDLE', 'NodeStatus', 'OK',
            'SETTLE_TIMEOUT', 'Snapshot', 'WARN']
@@ -132,7 +134,8 @@ class Snapshot:
 class DriveMaster:
     """Owns a canopen.Network on a python-can bus; runs SYNC, the state machine and setpoints."""
 
-    def __init__(self, config: Any, generator: Any, bus: Optional[can.BusABC] = None,
+    def __init__(self, config: BusConfig, generator: SetpointGenerator,
+                 bus: Optional[can.BusABC] = None,
                  logger: Any = None, clock: Callable[[], float] = time.monotonic,
                  sync_producer: bool = True,
                  bus_factory: Optional[Callable[[], can.BusABC]] = None) -> None:
@@ -258,9 +261,10 @@ class DriveMaster:
         enlarge_receive_buffer(self._bus)  # also a bus passed in (a trace, a test's)
         network = canopen.Network(self._bus)
         network.NOTIFIER_CYCLE = 0.1  # receive timeout: bounds the time stop() takes
-        nodes = [(d, self._health.drives[i], ol.drive_dictionary(d.node_id),
-                  self._on_drive_tpdo, lambda node, d=d: configure_drive(node, d, c))
-                 for i, d in enumerate(c.drives)]
+        # (entry of the configuration, status, object dictionary, TPDO decoder, configurer)
+        nodes: List[Tuple[Any, ...]] = [
+            (d, self._health.drives[i], ol.drive_dictionary(d.node_id), self._on_drive_tpdo,
+             lambda node, d=d: configure_drive(node, d, c)) for i, d in enumerate(c.drives)]
         nodes += [(e, self._health.encoders[i],
                    ol.encoder_dictionary(e.node_id, c.encoder_sync_divider),
                    self._on_encoder_tpdo, lambda node, e=e: configure_encoder(node, e, c))

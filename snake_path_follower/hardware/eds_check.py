@@ -14,7 +14,9 @@ checks the files (default: the shipped ones) and prints what it found, or with -
 markdown table of the objects the bridge requires (doc/hardware_bridge.md holds its output).
 """
 
+from pathlib import Path
 import sys
+from typing import Any, List, Optional, Sequence, Tuple, Union
 
 import canopen
 from canopen.objectdictionary import ODVariable
@@ -34,11 +36,11 @@ class EdsMismatch(ConfigError):
     """An EDS that cannot be read or lacks objects the master needs (names them)."""
 
 
-def type_name(data_type):
+def type_name(data_type: int) -> str:
     return TYPE_NAMES.get(data_type, f'type 0x{data_type:04X}')
 
 
-def load(path, node_id=1):
+def load(path: Union[str, Path], node_id: int = 1) -> canopen.ObjectDictionary:
     """Read an EDS with canopen.import_od; EdsMismatch if it cannot be read."""
     try:
         return canopen.import_od(str(path), node_id)
@@ -56,7 +58,7 @@ def _variable(od, index, subindex):
     return obj.subindices.get(subindex)
 
 
-def problems(od, requirements):
+def problems(od: canopen.ObjectDictionary, requirements: Sequence[tuple]) -> List[str]:
     """Return one line per required object that is missing or different in `od`."""
     found = []
     pdo_bits = {'rpdo': 0, 'tpdo': 0}
@@ -84,21 +86,21 @@ def problems(od, requirements):
     return found
 
 
-def check_file(path, requirements, what):
+def check_file(path: Union[str, Path], requirements: Sequence[tuple], what: str) -> None:
     """Raise EdsMismatch naming every problem of the EDS at `path`."""
     found = problems(load(path), requirements)
     if found:
         raise EdsMismatch(f'{what} {path} lacks what the bridge needs: ' + '; '.join(found))
 
 
-def eds_paths(config):
+def eds_paths(config: Any) -> Tuple[Any, Any]:
     """EDS files of (drives, encoder modules) the configuration names, or the shipped ones."""
     values = getattr(config, 'values', None) or {}
     return (values.get('drive_eds') or str(eds_files.DRIVE_EDS),
             values.get('encoder_eds') or str(eds_files.ENCODER_EDS))
 
 
-def check_config(config):
+def check_config(config: Any) -> Tuple[Any, Any]:
     """Check the drives' and encoder modules' EDS of `config`; return the paths checked."""
     drive_eds, encoder_eds = eds_paths(config)
     errors = []
@@ -113,7 +115,7 @@ def check_config(config):
     return drive_eds, encoder_eds
 
 
-def table(path, requirements):
+def table(path: Union[str, Path], requirements: Sequence[tuple]) -> str:
     """Markdown table of the required objects as the EDS at `path` describes them."""
     od = load(path)
     rows = ['| object | name in the EDS | type | access | PDO | the bridge uses it for |',
@@ -127,7 +129,7 @@ def table(path, requirements):
     return '\n'.join(rows)
 
 
-def tables(drive_eds=eds_files.DRIVE_EDS, encoder_eds=eds_files.ENCODER_EDS):
+def tables(drive_eds: Any = eds_files.DRIVE_EDS, encoder_eds: Any = eds_files.ENCODER_EDS) -> str:
     """Both tables with their headings, as doc/hardware_bridge.md holds them."""
     return (f'Drives ({drive_eds.name if hasattr(drive_eds, "name") else drive_eds}):\n\n'
             + table(drive_eds, ol.DRIVE_REQUIREMENTS)
@@ -136,7 +138,7 @@ def tables(drive_eds=eds_files.DRIVE_EDS, encoder_eds=eds_files.ENCODER_EDS):
             + table(encoder_eds, ol.ENCODER_REQUIREMENTS) + '\n')
 
 
-def main(argv=None):
+def main(argv: Optional[Sequence[str]] = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     show_table = '--table' in args
     files = [a for a in args if a != '--table']

@@ -32,6 +32,7 @@ limit, a cable at its travel end), and errors faster than its time constant (1/g
 """
 
 import bisect
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -41,8 +42,8 @@ from snake_path_follower.core.kinematics import bending_of
 class JointLoop:
     """Integral correction of the joint targets from the joint encoders (planner order)."""
 
-    def __init__(self, n_joints, gain, max_correction, delay, encoder_period, encoder_timeout,
-                 history=2.0):
+    def __init__(self, n_joints: int, gain: float, max_correction: float, delay: float,
+                 encoder_period: float, encoder_timeout: float, history: float = 2.0) -> None:
         """
         Set up the loop of `n_joints` universal joints (2 * n_joints channels).
 
@@ -60,7 +61,7 @@ class JointLoop:
         self.correction = np.zeros(self.channels)
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Drop the correction, the setpoint history and the samples used (enable, zero)."""
         self.correction = np.zeros(self.channels)
         self.clear_history()
@@ -68,14 +69,14 @@ class JointLoop:
         self.updates = 0
         self.limited = 0  # control steps in which the joint limit scaled a correction back
 
-    def clear_history(self):
+    def clear_history(self) -> None:
         """Forget the setpoint history (the motion stopped; older samples are not compared)."""
-        self._times = []
-        self._setpoints = []
+        self._times: List[float] = []
+        self._setpoints: List[np.ndarray] = []
         self._used = np.full(self.channels, -np.inf)  # receive time of the last sample used
 
     # --- setpoint history ----------------------------------------------------------------
-    def record(self, t, nominal):
+    def record(self, t: float, nominal: np.ndarray) -> None:
         """Remember the nominal joint setpoint sent at (setpoint) time t."""
         if self._times and t <= self._times[-1]:
             self._times[-1], self._setpoints[-1] = t, np.array(nominal, dtype=float)
@@ -87,7 +88,7 @@ class JointLoop:
             del self._times[:cut]
             del self._setpoints[:cut]
 
-    def setpoint_at(self, t):
+    def setpoint_at(self, t: float) -> Optional[np.ndarray]:
         """Nominal setpoint at time t (linear between records), or None outside the history."""
         times = self._times
         if not times or t < times[0] or t > times[-1]:
@@ -100,7 +101,7 @@ class JointLoop:
         return (1.0 - w) * self._setpoints[k - 1] + w * self._setpoints[k]
 
     # --- integration ---------------------------------------------------------------------
-    def update(self, measured, sample_times, now):
+    def update(self, measured: np.ndarray, sample_times: np.ndarray, now: float) -> int:
         """
         Integrate the error of every channel that has a new, fresh encoder sample.
 
@@ -133,7 +134,7 @@ class JointLoop:
             self.updates += 1
         return updated
 
-    def target(self, nominal, limits):
+    def target(self, nominal: np.ndarray, limits: np.ndarray) -> np.ndarray:
         """
         Return the corrected joint target nominal + correction, within the cone limits.
 
@@ -166,12 +167,12 @@ class JointLoop:
             target[2 * j:2 * j + 2] = p + fraction * c
         return target
 
-    def applied(self, correction):
+    def applied(self, correction: np.ndarray) -> None:
         """Take the correction the drives were sent (after the clamps) as the state."""
         self.correction = np.clip(np.asarray(correction, dtype=float), -self.max_correction,
                                   self.max_correction)
 
-    def status(self):
+    def status(self) -> Dict[str, Any]:
         """Snapshot for diagnostics."""
         error = self.last_error[np.isfinite(self.last_error)]
         return {

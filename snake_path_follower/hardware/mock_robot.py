@@ -23,12 +23,14 @@ Fault injection: `stop_heartbeat`, `silence_encoder`, `inject_fault` (EMCY + dri
 
 import math
 import threading
+from typing import Optional
 
 import can
 import canopen
 import numpy as np
 
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.eds_check import eds_paths
 from snake_path_follower.hardware.simulated.device import HeartbeatProducer
 from snake_path_follower.hardware.simulated.drive import Cia402Drive
@@ -38,7 +40,8 @@ from snake_path_follower.hardware.simulated.encoder import EncoderModule
 class MockRobot:
     """Simulated drives and encoder modules answering the master on a CAN channel."""
 
-    def __init__(self, config, channel=None, interface='virtual', bus=None):
+    def __init__(self, config: BusConfig, channel: Optional[str] = None,
+                 interface: str = 'virtual', bus: Optional[can.BusABC] = None) -> None:
         """Create the devices on `bus`, or on a new bus on (interface, channel)."""
         self.config = config
         self._own_bus = bus is None
@@ -81,7 +84,7 @@ class MockRobot:
         return self.drives + self.encoders
 
     # --- life cycle ----------------------------------------------------------------------
-    def start(self):
+    def start(self) -> 'MockRobot':
         """Connect, power every device on (boot-up message, PRE-OPERATIONAL), heartbeats."""
         self.network.connect()
         self.network.subscribe(ol.SYNC_COB_ID, self._on_sync)
@@ -93,7 +96,7 @@ class MockRobot:
         self.heartbeat.start()
         return self
 
-    def stop(self):
+    def stop(self) -> None:
         """Stop heartbeats and the bus listener."""
         self.heartbeat.stop()
         if self.network.notifier is not None:
@@ -114,32 +117,32 @@ class MockRobot:
                 return device
         raise KeyError(f'no simulated {what} with node id {node_id}')
 
-    def stop_heartbeat(self, node_id):
+    def stop_heartbeat(self, node_id: int) -> None:
         """Make the node stop sending heartbeats (it keeps its PDOs)."""
         self._device(self._devices(), node_id, 'node')
         self.heartbeat.silence(node_id)
 
-    def silence_encoder(self, node_id):
+    def silence_encoder(self, node_id: int) -> None:
         """Make the encoder module stop sending its TPDO (heartbeat goes on)."""
         encoder = self._device(self.encoders, node_id, 'encoder module')
         with self._lock:
             encoder.silent = True
 
-    def inject_fault(self, node_id, code=0x2310):
+    def inject_fault(self, node_id: int, code: int = 0x2310) -> None:
         """Put a drive into FAULT with an EMCY (default 0x2310: continuous over-current)."""
         self._device(self.drives, node_id, 'drive').fault(code)
 
-    def jam(self, node_id):
+    def jam(self, node_id: int) -> None:
         """Make a drive stop moving without a fault of its own (a jammed cable)."""
         drive = self._device(self.drives, node_id, 'drive')
         with self._lock:
             self._jammed[self.drives.index(drive)] = True
 
-    def reboot(self, node_id):
+    def reboot(self, node_id: int) -> None:
         """Power-cycle one device: EDS defaults (no heartbeat, no PDOs), boot-up message."""
         self._device(self._devices(), node_id, 'node').boot()
 
-    def restore(self, node_id=None):
+    def restore(self, node_id: Optional[int] = None) -> None:
         """End heartbeat and encoder silence and jams (for one node or all)."""
         with self._lock:
             for device in self._devices():
@@ -152,7 +155,7 @@ class MockRobot:
                 if node_id is None or drive.id == node_id:
                     self._jammed[i] = False
 
-    def drive_state(self, node_id):
+    def drive_state(self, node_id: int) -> str:
         """Return the CiA 402 state of a simulated drive."""
         drive = self._device(self.drives, node_id, 'drive')
         with self._lock:

@@ -13,6 +13,7 @@ import canopen
 from canopen.pdo.base import PdoMap
 
 from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware.bus_config import BusConfig, DriveConfig, EncoderConfig
 from snake_path_follower.hardware.canopen_adapter import save_pdo
 
 
@@ -28,7 +29,7 @@ def map_pdo(pdo: PdoMap, cob_id: int, transmission_type: int,
     save_pdo(pdo)
 
 
-def configure_drive(node: canopen.RemoteNode, drive, config) -> None:
+def configure_drive(node: canopen.RemoteNode, drive: DriveConfig, config: BusConfig) -> None:
     """
     Configure a CiA 402 drive: heartbeat, RPDO1/TPDO1, 0x60C2, quick stop, limits, CSP.
 
@@ -50,7 +51,8 @@ def configure_drive(node: canopen.RemoteNode, drive, config) -> None:
         raise canopen.SdoCommunicationError(f'drive keeps mode {mode}, not CSP (8)')
 
 
-def configure_encoder(node: canopen.RemoteNode, encoder, config) -> None:
+def configure_encoder(node: canopen.RemoteNode, encoder: EncoderConfig,
+                      config: BusConfig) -> None:
     """Configure a joint encoder module: heartbeat, TPDO1 every encoder_sync_divider SYNCs."""
     node.sdo[ol.HEARTBEAT_PRODUCER_TIME].raw = int(round(config.heartbeat_period * 1000))
     map_pdo(node.tpdo[1], encoder.tpdo_cob_id, int(config.encoder_sync_divider),

@@ -21,6 +21,7 @@ import time
 from typing import Callable, List, Optional, Tuple
 
 from snake_path_follower.hardware import cia402, object_layout as ol
+from snake_path_follower.hardware.bus_config import BusConfig
 
 OK, WARN, ERROR = 0, 1, 2
 BUS_SILENCE = 0.5  # s without any frame at all (by the master's clock): every node is stale
@@ -62,7 +63,7 @@ Event = Tuple[NodeStatus, str, str]  # (node, health, message) of one judgement
 class NodeHealth:
     """Every node's status and the frame times it is judged by (not thread-safe: see module)."""
 
-    def __init__(self, config, clock: Callable[[], float] = time.monotonic,
+    def __init__(self, config: BusConfig, clock: Callable[[], float] = time.monotonic,
                  bus_time: bool = True) -> None:
         """
         Start with every node unheard of.

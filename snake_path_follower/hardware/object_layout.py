@@ -38,6 +38,7 @@ Encoder module objects and PDO (CiA 406 encoder profile, multi-sensor device)
 """
 
 import struct
+from typing import Tuple
 
 import canopen
 from canopen.objectdictionary import datatypes
@@ -215,12 +216,12 @@ ENCODER_REQUIREMENTS = (
 )
 
 
-def mapping_entry(index, subindex, bits):
+def mapping_entry(index: int, subindex: int, bits: int) -> int:
     """PDO mapping entry (U32): index << 16 | subindex << 8 | length in bits."""
     return (index << 16) | (subindex << 8) | bits
 
 
-def interpolation_period(period_s):
+def interpolation_period(period_s: float) -> Tuple[int, int]:
     """Return 0x60C2 (value, index) for a SYNC period (s): value * 10^index s, value <= 255."""
     for index in (-3, -4, -5, -6):
         value = round(period_s / 10.0 ** index)
@@ -230,7 +231,7 @@ def interpolation_period(period_s):
                      '(value * 10^index, value 1..255)')
 
 
-def clamp_int32(value):
+def clamp_int32(value: float) -> int:
     """Round to an integer within I32."""
     return max(INT32_MIN, min(INT32_MAX, int(round(value))))
 
@@ -290,7 +291,7 @@ def _communication_objects(od, node_id, device_type, product_code):
     ]))
 
 
-def drive_dictionary(node_id):
+def drive_dictionary(node_id: int) -> canopen.ObjectDictionary:
     """Object dictionary of a CiA 402 drive with the PDO layout above (defaults = layout)."""
     od = canopen.ObjectDictionary()
     od.node_id = node_id
@@ -329,7 +330,7 @@ def drive_dictionary(node_id):
     return od
 
 
-def encoder_dictionary(node_id, sync_divider=1):
+def encoder_dictionary(node_id: int, sync_divider: int = 1) -> canopen.ObjectDictionary:
     """Object dictionary of a joint encoder module (pitch and yaw in TPDO1)."""
     od = canopen.ObjectDictionary()
     od.node_id = node_id
@@ -348,7 +349,7 @@ def encoder_dictionary(node_id, sync_divider=1):
 
 
 # --- bus load --------------------------------------------------------------------------
-def frame_bits(data_bytes, worst_case_stuffing=True):
+def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:
     """
     Bits a CAN 2.0A (11-bit id) data frame occupies on the bus, interframe space included.
 

@@ -53,8 +53,10 @@ setpoint (the correction is zero).
 import math
 import threading
 import time
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
 from snake_path_follower.hardware.joint_loop import JointLoop
@@ -72,7 +74,9 @@ class CommandError(ValueError):
     """A command that was rejected (unknown names, length mismatch, NaN); nothing moved."""
 
 
-def parse_command(names, positions, velocities, expected_names):
+def parse_command(names: Sequence[str], positions: Sequence[float],
+                  velocities: Sequence[float], expected_names: Sequence[str]
+                  ) -> Tuple[np.ndarray, Optional[np.ndarray]]:
     """
     Validate one JointState-like command and return (positions, velocities) in expected order.
 
@@ -104,7 +108,8 @@ def parse_command(names, positions, velocities, expected_names):
     return position[order], (velocity[order] if velocity is not None else None)
 
 
-def monotone_velocities(p0, v0, p1, v1, duration):
+def monotone_velocities(p0: ArrayLike, v0: ArrayLike, p1: ArrayLike, v1: ArrayLike,
+                        duration: float) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return (v0, v1) shaped so the cubic Hermite is monotone in every coordinate.
 
@@ -132,14 +137,15 @@ class HermiteSegment:
     The velocity it reports there is v1 for half a duration, then zero (see `evaluate`).
     """
 
-    def __init__(self, t0, duration, p0, v0, p1, v1):
+    def __init__(self, t0: float, duration: float, p0: ArrayLike, v0: ArrayLike,
+                 p1: ArrayLike, v1: ArrayLike) -> None:
         self.t0 = t0
         self.duration = duration
         self.p0 = np.array(p0, dtype=float)
         self.p1 = np.array(p1, dtype=float)
         self.v0, self.v1 = monotone_velocities(self.p0, v0, self.p1, v1, duration)
 
-    def evaluate(self, t):
+    def evaluate(self, t: float) -> Tuple[np.ndarray, np.ndarray]:
         """Return (position, velocity) at time t."""
         s = (t - self.t0) / self.duration
         if s >= 1.0:
@@ -219,7 +225,7 @@ class _CommandStream:
 class SetpointGenerator:
     """Interpolates commands into clamped control-period setpoints (thread-safe)."""
 
-    def __init__(self, config):
+    def __init__(self, config: Any) -> None:
         """Build from a BusConfig (cable model, scalings, limits, periods)."""
         self.config = config
         self.n = config.n_sections
@@ -235,7 +241,7 @@ class SetpointGenerator:
         drive_limits = config.drive_limits()
         self.min_counts, self.max_counts = drive_limits.min_counts, drive_limits.max_counts
         self._lock = threading.Lock()
-        self._last_step = None
+        self._last_step: Optional[float] = None
         self._joints = _CommandStream(config.step_period, config.command_timeout)
         self._feed = _CommandStream(config.step_period, config.command_timeout)
         self.position = np.zeros(2 * self.n)  # nominal joint setpoint, planner order
@@ -268,7 +274,8 @@ class SetpointGenerator:
         self._pretension = np.array([s.pretension for s in self.scalings])
 
     # --- commands (ROS threads) ------------------------------------------------------------
-    def command_joints(self, position, velocity=None, stamp=None, now=None):
+    def command_joints(self, position: ArrayLike, velocity: Optional[ArrayLike] = None,
+                       stamp: Optional[float] = None, now: Optional[float] = None) -> None:
         """Start a segment to a validated joint command (planner order, rad, rad/s)."""
         now = time.monotonic() if now is None else now
         position = np.asarray(position, dtype=float)
@@ -302,7 +309,8 @@ class SetpointGenerator:
                                             target, velocity)
             stream.last_stamp, stream.last_arrival, stream.last_position = stamp, now, position
 
-    def command_feed(self, position, velocity=None, stamp=None, now=None):
+    def command_feed(self, position: float, velocity: Optional[float] = None,
+                     stamp: Optional[float] = None, now: Optional[float] = None) -> None:
         """Start a segment of the feed (m, m/s)."""
         now = time.monotonic() if now is None else now
         with self._lock:
@@ -371,7 +379,8 @@ class SetpointGenerator:
         return last if last is not None and abs(now - last) <= self.dt else now
 
     # --- control thread ------------------------------------------------------------------
-    def reset_from_counts(self, counts, reset_correction=True):
+    def reset_from_counts(self, counts: Sequence[Optional[float]],
+                          reset_correction: bool = True) -> None:
         """
         Make the setpoint state the drives' measured state (counts in drive order).
 
@@ -379,8 +388,8 @@ class SetpointGenerator:
         correction: the nominal setpoint becomes the measured target minus it, so nothing
         jumps; True (after enable) drops it.
         """
-        counts = np.asarray(counts, dtype=float)
-        lengths = (self._pretension - (counts[:-1] - self._zero) / self._sign_cpm)
+        measured = np.asarray(counts, dtype=float)
+        lengths = (self._pretension - (measured[:-1] - self._zero) / self._sign_cpm)
         lengths = lengths.reshape(self.n, 3)
         pitch, yaw = self.model.joint_angles(lengths + self.model.straight_lengths())
         with self._lock:
@@ -392,21 +401,21 @@ class SetpointGenerator:
             self.position[0::2], self.position[1::2] = pitch, yaw
             self.position -= self.correction
             self.velocity[:] = 0.0
-            self.feed = float(self.feed_scaling.to_position(counts[-1]))
+            self.feed = float(self.feed_scaling.to_position(measured[-1]))
             self.feed_velocity = 0.0
             self._lengths = lengths
             # What of the measured lengths no pose explains: sent on top, worked off in steps.
             self._residual = lengths - self.model.length_changes(pitch, yaw)
             self._joints.segment = self._feed.segment = None
 
-    def hold(self):
+    def hold(self) -> None:
         """Stop where the setpoint is (drops the segments; velocity zero)."""
         with self._lock:
             self._joints.segment = self._feed.segment = None
             self.velocity[:] = 0.0
             self.feed_velocity = 0.0
 
-    def command_timed_out(self, now=None):
+    def command_timed_out(self, now: Optional[float] = None) -> bool:
         """Return True when no command came, or a commanded stream stopped for the timeout."""
         now = time.monotonic() if now is None else now
         with self._lock:
@@ -416,7 +425,8 @@ class SetpointGenerator:
         streams = [s for s in (self._joints, self._feed) if s.last_arrival is not None]
         return not streams or any(s.timed_out(now) for s in streams)
 
-    def step(self, now=None, encoders=None):
+    def step(self, now: Optional[float] = None,
+             encoders: Optional[Tuple[np.ndarray, np.ndarray]] = None) -> np.ndarray:
         """
         Advance one control period; return the drive counts (float array, drive order).
 
@@ -450,7 +460,7 @@ class SetpointGenerator:
         cables = self._zero + self._sign_cpm * (self._pretension - self._lengths.ravel())
         return np.append(cables, self.feed_scaling.to_counts(self.feed))
 
-    def counts(self):
+    def counts(self) -> np.ndarray:
         """Drive counts of the current setpoint (drive order), within every drive's travel."""
         return np.clip(self._unclipped_counts(), self.min_counts, self.max_counts)
 
@@ -564,7 +574,7 @@ class SetpointGenerator:
             self.last_warning = message
 
     # --- zeroing -------------------------------------------------------------------------
-    def zero_cables(self, counts):
+    def zero_cables(self, counts: ArrayLike) -> np.ndarray:
         """Re-zero the cable drives: the measured counts become the straight pose."""
         counts = np.asarray(counts, dtype=float)
         with self._lock:
@@ -582,7 +592,7 @@ class SetpointGenerator:
             self._joints.segment = None
         return self._zero.copy()
 
-    def status(self, now=None):
+    def status(self, now: Optional[float] = None) -> Dict[str, Any]:
         """Snapshot for diagnostics: setpoint, clamps, command timeout."""
         now = time.monotonic() if now is None else now
         with self._lock:
