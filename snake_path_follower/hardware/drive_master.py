@@ -14,8 +14,8 @@ Threads and who owns what:
   once per SYNC (woken by the drives' TPDOs that answer it) it sends one RPDO (controlword +
   target position) to every drive;
 - the SYNC comes from python-can's periodic send (kernel-timed on SocketCAN), never from a
-  Python loop; where python-can's own thread sends it, its send errors come to `_on_sync_error`
-  (counted, the task keeps trying every period) instead of ending the task;
+  Python loop; where python-can's own thread sends it, its send errors come to
+  `SendHealth.sync_error` (counted, the task keeps trying every period) instead of ending it;
 - canopen's Notifier thread only receives: TPDOs (decoded here), heartbeats and EMCYs
   (decoded by canopen's NmtMaster / EmcyConsumer, handed to callbacks here) go into
   `node_health` under `self._lock`; nothing there sends or blocks;
@@ -31,12 +31,13 @@ Lock order (a thread holding one may take only those after it; `doc/CONTRACTS.md
    owns the control state (controlwords, targets, settling, sample time).
 2. the SetpointGenerator's own lock (taken inside its methods), under `_control_lock` only.
 3. `_lock`: the state shared with the Notifier thread and with `snapshot()` readers (node
-   health, goal, hold reason, motion allowed, send error counts, bus faults, encoder zero).
+   health, goal, hold reason, motion allowed, settle fault, encoder zero).
    Held only to copy fields in or out: never while calling the generator, canopen, the bus
    or a logger. canopen holds its `NmtMaster.state_update` while it runs the heartbeat
    callback, which takes `_lock`; so nothing that holds `_lock` may call into canopen.
-4. `_answers` (the pacing condition): a leaf, never held together with another lock.
-   `_answered` is written under it only; other threads read the one int (atomic).
+4. leaves, never held together with another lock: `_answers` (the pacing condition;
+   `_answered` is written under it only, other threads read the one int, atomic) and the
+   lock of `send_health.SendHealth` (send error counts, bus faults).
 canopen's `Network.send_lock` is taken inside every send, under none of ours but 1.
 
 Life cycle (the bridge's lifecycle transitions map onto it one to one):
@@ -90,6 +91,7 @@ from snake_path_follower.hardware.event_log import EventLog, IDLE
 from snake_path_follower.hardware.node_config import configure_drive, configure_encoder
 from snake_path_follower.hardware.node_health import (
     BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, sample_interval, WARN)
+from snake_path_follower.hardware.send_health import FAILING_CYCLES, SendHealth
 from snake_path_follower.hardware.setpoints import SetpointGenerator
 
 __all__ = ['BUS_SILENCE', 'DriveMaster', 'ERROR', 'FAILING_CYCLES', 'IDLE', 'NodeStatus', 'OK',
@@ -97,7 +99,6 @@ __all__ = ['BUS_SILENCE', 'DriveMaster', 'ERROR', 'FAILING_CYCLES', 'IDLE', 'Nod
 
 LOG = logging.getLogger(__name__)
 
-FAILING_CYCLES = 2  # control periods of failing SYNC/RPDO sends that make a bus fault
 # s a motion start may wait for the drives to reach the targets they hold; longer is a fault
 # (a jammed drive, or one whose position loop does not follow without faulting itself)
 SETTLE_TIMEOUT = 2.0
@@ -156,6 +157,7 @@ class DriveMaster:
         self.generator = generator
         self.log = logger or LOG
         self._events = EventLog(self.log, clock)
+        self._sends = SendHealth(config.control_period, clock, self._events)
         self._bus = bus
         self._own_bus = bus is None
         self._bus_factory = bus_factory
@@ -188,14 +190,7 @@ class DriveMaster:
         self._motion_was_allowed = False
         self._hold_reason = 'starting'
         self._settle_fault = ''
-        self._send_errors = 0
-        self._last_send_error = ''
         self._sync_running = False
-        self._sync_errors = 0
-        self._sync_error_time: Optional[float] = None
-        self._rpdo_errors = 0
-        self._rpdo_failing = 0  # consecutive cycles with an RPDO that could not be sent
-        self._bus_faults: List[str] = []
         self._started_at: Optional[float] = None
         self._encoder_scaling = config.encoder_scaling()  # zero() moves its zero
         # under _control_lock (the control cycle's own)
@@ -277,7 +272,7 @@ class DriveMaster:
             self._configurers[entry.node_id] = configurer
         network.connect()
         self.network = network
-        self._retrying(f'0x{ol.NMT_COB_ID:03X}', lambda: network.nmt.send_command(
+        self._sends.retrying(f'0x{ol.NMT_COB_ID:03X}', lambda: network.nmt.send_command(
             NMT_COMMANDS['PRE-OPERATIONAL']))
         for status in self._health.nodes:
             self._configure(status)
@@ -301,7 +296,7 @@ class DriveMaster:
             with self._lock:
                 self._motion_was_allowed = False
                 self._hold_reason = 'starting'
-        self._retrying(f'0x{ol.NMT_COB_ID:03X}', lambda: network.nmt.send_command(
+        self._sends.retrying(f'0x{ol.NMT_COB_ID:03X}', lambda: network.nmt.send_command(
             NMT_COMMANDS['OPERATIONAL']))
         with self._lock:
             self._started_at = self._clock()
@@ -386,7 +381,7 @@ class DriveMaster:
                 except (can.CanError, RuntimeError):
                     pass
         if self._sync_producer:
-            self._retrying(f'0x{ol.SYNC_COB_ID:03X}', network.sync.transmit, attempts=2)
+            self._sends.retrying(f'0x{ol.SYNC_COB_ID:03X}', network.sync.transmit, attempts=2)
         with self._lock:
             self._motion_was_allowed = False
             self._hold_reason = 'inactive: drives disabled, nothing sent'
@@ -402,9 +397,6 @@ class DriveMaster:
                 self._motion_was_allowed = False
                 self._reset_correction = True
                 self._hold_reason = 'inactive: configured, nothing sent'
-                self._bus_faults = []
-                self._sync_error_time = None
-                self._rpdo_failing = 0
                 self._settle_fault = ''
             self._controlwords = [ol.CW_DISABLE_VOLTAGE] * len(c.drives)
             self._targets = [None] * len(c.drives)
@@ -415,6 +407,7 @@ class DriveMaster:
             self._settling_since = None
             self._configurers = {}
             self._events.reset()
+            self._sends.reset()
         with self._answers:
             self._answered = 0
 
@@ -547,7 +540,7 @@ class DriveMaster:
                     network = self.network
                     if started and network is not None:
                         nmt = network[status.node_id].nmt
-                        self._retrying(f'0x{ol.NMT_COB_ID:03X}', lambda: nmt.send_command(
+                        self._sends.retrying(f'0x{ol.NMT_COB_ID:03X}', lambda: nmt.send_command(
                             NMT_COMMANDS['OPERATIONAL']))
                     self.log.warning('%s (node %d) booted after it was configured (power cycle '
                                      'or reset): configured again%s', status.name,
@@ -604,19 +597,9 @@ class DriveMaster:
         """SYNC by python-can's periodic sender (the kernel's BCM on SocketCAN)."""
         assert self._bus is not None  # configured
         self._sync_task = canopen_adapter.start_sync(
-            self._bus, ol.SYNC_COB_ID, self.config.control_period, self._on_sync_error)
+            self._bus, ol.SYNC_COB_ID, self.config.control_period, self._sends.sync_error)
         with self._lock:
             self._sync_running = True
-
-    def _on_sync_error(self, error: Exception) -> bool:
-        """python-can's SYNC thread met a send error: count it, keep sending (True)."""
-        now = self._clock()
-        with self._lock:
-            self._sync_errors += 1
-            self._send_errors += 1
-            self._last_send_error = f'SYNC: {error}'
-            self._sync_error_time = now
-        return True
 
     def _check_sync(self) -> None:
         if not self._sync_producer or self._sync_task is None:
@@ -629,7 +612,7 @@ class DriveMaster:
                 self._events.event('sync restart', logging.WARNING,
                                    'SYNC producer had stopped; restarted')
             except can.CanError as error:
-                self._send_error(f'SYNC restart: {error}')
+                self._sends.error(f'SYNC restart: {error}')
 
     def _run(self) -> None:
         """
@@ -679,14 +662,16 @@ class DriveMaster:
         """One control cycle (under `_control_lock`): judge, decide, send every drive's RPDO."""
         self.cycles += 1
         changed = self._update_health(now)
-        changed = self._update_bus_faults(now) or changed
+        changed = self._sends.update(now) or changed
+        bus_faults = self._sends.faults()
+        assert self.network is not None  # the control thread runs only while configured
+        network = self.network
         with self._lock:
             goal = self._goal
             armed = self._fault_reset_armed
             states = [cia402.state_of(d.statusword) for d in self._health.drives]
             positions = [d.position for d in self._health.drives]
             unhealthy = [f'{n.name} {n.health}' for n in self._health.nodes if n.health != 'ok']
-            bus_faults = list(self._bus_faults)
             was_allowed = self._motion_was_allowed
             hold = self._hold_reason
         all_enabled = all(s == ol.OPERATION_ENABLED for s in states)
@@ -748,7 +733,7 @@ class DriveMaster:
             self._controlwords[i] = controlword
             self._targets[i] = target
             frames.append((drive.rpdo_cob_id, ol.DRIVE_RPDO.pack(controlword, target)))
-        self._send_frames(frames)
+        self._sends.send_frames(network, frames)
         self._check_sync()
         if changed:
             self._report_health()
@@ -830,73 +815,6 @@ class DriveMaster:
         self._sample_time = sample
         return sample
 
-    # --- sending -------------------------------------------------------------------------
-    def _send_frames(self, frames: List[Tuple[int, bytes]]) -> None:
-        """Send the cycle's RPDOs; a failed one is retried once, then counted as lost."""
-        assert self.network is not None  # the control thread runs only while configured
-        network = self.network
-        failed = []
-        for cob_id, data in frames:
-            try:
-                network.send_message(cob_id, data)
-            except can.CanError as error:
-                failed.append((cob_id, data, error))
-        lost = []
-        for cob_id, data, _ in failed:  # one retry in this cycle; the next cycle sends anew
-            try:
-                network.send_message(cob_id, data)
-            except can.CanError as error:
-                lost.append(cob_id)
-                self._send_error(f'RPDO 0x{cob_id:03X}: {error}', log=False)
-        with self._lock:
-            self._rpdo_errors += len(lost)
-            self._rpdo_failing = self._rpdo_failing + 1 if lost else 0
-
-    def _retrying(self, what: str, send: Callable[[], Any], attempts: int = 5) -> bool:
-        """Send by `send()` (an NMT command, a SYNC), retried on can.CanError; True if sent."""
-        for attempt in range(attempts):
-            try:
-                send()
-                return True
-            except can.CanError as error:
-                self._send_error(f'{what}: {error}')
-                time.sleep(0.01 * (attempt + 1))
-        return False
-
-    def _send_error(self, text: str, log: bool = True) -> None:
-        with self._lock:
-            self._send_errors += 1
-            self._last_send_error = text
-            count = self._send_errors
-        if log:
-            self._events.event('send error', logging.ERROR, 'CAN send failed (%d so far, '
-                               'retrying): %s', count, text)
-
-    def _update_bus_faults(self, now: float) -> bool:
-        """SYNC or RPDO sends failing for FAILING_CYCLES periods: a bus fault (hold)."""
-        period = self.config.control_period
-        faults = []
-        with self._lock:
-            sync_error = self._sync_error_time
-            sync_errors, rpdo_errors = self._sync_errors, self._rpdo_errors
-            rpdo_failing = self._rpdo_failing
-            last = self._last_send_error
-            had_faults = bool(self._bus_faults)
-        if sync_error is not None and now - sync_error <= FAILING_CYCLES * period:
-            faults.append(f'SYNC send failing ({sync_errors} errors; bus off or '
-                          f'transmit queue full?): {last}')
-        if rpdo_failing >= FAILING_CYCLES:
-            faults.append(f'RPDO sends failing for {rpdo_failing} cycles ({rpdo_errors} '
-                          f'lost; bus off or transmit queue full?): {last}')
-        if faults:
-            self._events.event('bus fault', logging.ERROR, 'CAN bus fault, holding every '
-                               'drive: %s', '; '.join(faults))
-        elif had_faults:
-            self._events.end('bus fault', 'CAN sends succeed again')
-        with self._lock:
-            self._bus_faults = faults
-        return bool(faults) != had_faults
-
     def _update_health(self, now: float) -> bool:
         """Judge every node (node_health) and log what changed; True when any level changed."""
         with self._lock:
@@ -935,9 +853,7 @@ class DriveMaster:
             copied: Dict[str, Any] = {
                 'goal': self._goal, 'motion_allowed': self._motion_was_allowed,
                 'hold_reason': self._hold_reason, 'sync_running': self._sync_running,
-                'send_errors': self._send_errors, 'last_send_error': self._last_send_error,
-                'late_cycles': health.late_cycles, 'bus_faults': list(self._bus_faults),
-                'sync_errors': self._sync_errors, 'rpdo_errors': self._rpdo_errors,
+                'late_cycles': health.late_cycles,
                 'largest_receive_delay': health.largest_receive_delay,
                 'largest_frame_gap': health.largest_frame_gap,
                 'settle_fault': self._settle_fault}
@@ -953,7 +869,7 @@ class DriveMaster:
             joint_positions=encoder_scaling.to_angles(raw),
             joint_velocities=encoder_scaling.to_rates(raw - previous, dt), feed=feed,
             feed_velocity=feed_velocity, sample_time=max(times) if times else None,
-            setpoints=self.generator.status(now), **copied)
+            setpoints=self.generator.status(now), **copied, **self._sends.counts())
 
     @property
     def late_cycles(self) -> int:
