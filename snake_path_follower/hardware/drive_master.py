@@ -88,6 +88,7 @@ from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.can_bus import (
     enlarge_receive_buffer, master_filters, open_bus)
 from snake_path_follower.hardware.event_log import EventLog, IDLE
+from snake_path_follower.hardware.motion_gate import hold_reason, MotionGate, SETTLE_TIMEOUT
 from snake_path_follower.hardware.node_config import configure_drive, configure_encoder
 from snake_path_follower.hardware.node_health import (
     BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, sample_interval, WARN)
@@ -98,10 +99,6 @@ __all__ = ['BUS_SILENCE', 'DriveMaster', 'ERROR', 'FAILING_CYCLES', 'IDLE', 'Nod
            'SETTLE_TIMEOUT', 'Snapshot', 'WARN']
 
 LOG = logging.getLogger(__name__)
-
-# s a motion start may wait for the drives to reach the targets they hold; longer is a fault
-# (a jammed drive, or one whose position loop does not follow without faulting itself)
-SETTLE_TIMEOUT = 2.0
 
 
 @dataclass
@@ -200,7 +197,8 @@ class DriveMaster:
         self._last_hold_reason: Optional[str] = None
         self._last_goal: Optional[Tuple[str, bool]] = None
         self._sample_time: Optional[float] = None
-        self._settling_since: Optional[float] = None
+        self._gate = MotionGate([d.name for d in config.drives], self.max_target_step,
+                                self._events)
         self._health_callbacks: List[Callable[[Snapshot], None]] = []
         self.cycles = 0
         # A node that boots after it was configured (powered up late, power cycled, reset)
@@ -404,7 +402,7 @@ class DriveMaster:
             self._last_hold_reason = None
             self._last_goal = None
             self._sample_time = None
-            self._settling_since = None
+            self._gate.reset()
             self._configurers = {}
             self._events.reset()
             self._sends.reset()
@@ -682,19 +680,14 @@ class DriveMaster:
         if not any(cia402.is_fault(s) for s in states) and all_enabled:
             with self._lock:
                 self._fault_reset_armed = False
-        motion = goal == ol.GOAL_ENABLED and all_enabled and not unhealthy and not bus_faults
-        settling = ''
-        if motion and not was_allowed:
-            settling = self._unsettled(positions)
-            if settling:
-                motion = False
-        settling, settle_fault = self._judge_settling(now, settling)
+        motion, settling, settle_fault = self._gate.allows(
+            now, goal, all_enabled, unhealthy, bus_faults, was_allowed, self._targets, positions)
         if motion and not was_allowed:
             with self._lock:
                 reset, self._reset_correction = self._reset_correction, False
             try:
                 # From the targets the drives hold, which their measured positions have
-                # reached (within half a period's step, `_unsettled`): the first new target is
+                # reached (within half a period's step, `MotionGate`): the first new target is
                 # within the per-cycle limit of the last one.
                 self.generator.reset_from_counts(self._targets, reset_correction=reset)
             except ValueError as error:
@@ -707,16 +700,7 @@ class DriveMaster:
         else:
             self.generator.hold()
             counts = None
-            if goal != ol.GOAL_ENABLED:
-                hold = f'drives {goal}'
-            elif bus_faults:
-                hold = 'holding: ' + bus_faults[0]
-            elif unhealthy:
-                hold = 'holding: ' + ', '.join(unhealthy[:4])
-            elif not all_enabled:
-                hold = 'enabling drives'
-            elif settling:
-                hold = settling
+            hold = hold_reason(goal, bus_faults, unhealthy, all_enabled, settling, hold)
         with self._lock:
             self._motion_was_allowed = motion
             self._hold_reason = hold
@@ -746,41 +730,6 @@ class DriveMaster:
                 callback(snapshot)
             except Exception:  # noqa: B902 - a callback must not stop the control loop
                 self.log.exception('health callback failed')
-
-    def _judge_settling(self, now: float, settling: str) -> Tuple[str, str]:
-        """
-        Turn settling that lasts beyond SETTLE_TIMEOUT into a fault.
-
-        Return the hold reason and the settle fault ('' when none).
-        """
-        if not settling:
-            self._events.end('settle', 'drives settled on their targets: fault over')
-            self._settling_since = None
-            return settling, ''
-        if self._settling_since is None:
-            self._settling_since = now
-        if now - self._settling_since <= SETTLE_TIMEOUT:
-            return settling, ''
-        fault = settling.replace(
-            'holding: drives settling on their targets',
-            f'drives did not reach their held targets in {SETTLE_TIMEOUT:g} s')
-        self._events.event('settle', logging.ERROR, '%s: holding every drive (jammed, or a '
-                           'position loop that does not follow)', fault)
-        return 'holding: ' + fault, fault
-
-    def _unsettled(self, positions: List[Optional[int]]) -> str:
-        """Say which drives are still far from the target they hold ('' when none)."""
-        far = []
-        for i, drive in enumerate(self.config.drives):
-            target, position = self._targets[i], positions[i]
-            if target is None or position is None:
-                far.append(f'{drive.name} (no target yet)')
-            elif abs(position - target) > 0.5 * self.max_target_step[i]:
-                far.append(f'{drive.name} ({position - target:+d} counts)')
-        if not far:
-            return ''
-        return 'holding: drives settling on their targets: ' + ', '.join(far[:4]) + (
-            f' and {len(far) - 4} more' if len(far) > 4 else '')
 
     def _encoder_angles(self) -> Tuple[np.ndarray, np.ndarray]:
         """Measured joint angles and each channel's receive time (planner order, NaN: none)."""
