@@ -70,7 +70,6 @@ Over 500 lines: the orchestration of the threads above and the lock order they f
 easier to check in one file than spread over several.
 """
 
-from dataclasses import dataclass, field
 import logging
 import sys
 import threading
@@ -88,10 +87,11 @@ from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.can_bus import (
     enlarge_receive_buffer, master_filters, open_bus)
 from snake_path_follower.hardware.event_log import EventLog, IDLE
+from snake_path_follower.hardware.master_view import copy_samples, measure, Snapshot
 from snake_path_follower.hardware.motion_gate import hold_reason, MotionGate, SETTLE_TIMEOUT
 from snake_path_follower.hardware.node_config import configure_drive, configure_encoder
 from snake_path_follower.hardware.node_health import (
-    BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, sample_interval, WARN)
+    BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, WARN)
 from snake_path_follower.hardware.send_health import FAILING_CYCLES, SendHealth
 from snake_path_follower.hardware.setpoints import SetpointGenerator
 
@@ -99,34 +99,6 @@ __all__ = ['BUS_SILENCE', 'DriveMaster', 'ERROR', 'FAILING_CYCLES', 'IDLE', 'Nod
            'SETTLE_TIMEOUT', 'Snapshot', 'WARN']
 
 LOG = logging.getLogger(__name__)
-
-
-@dataclass
-class Snapshot:
-    """Thread-safe copy of the master's view, taken by `DriveMaster.snapshot`."""
-
-    time: float
-    nodes: list
-    drive_state: list
-    goal: str
-    motion_allowed: bool
-    hold_reason: str
-    joint_positions: np.ndarray  # measured (encoders), planner order, NaN when unknown
-    joint_velocities: np.ndarray
-    feed: float
-    feed_velocity: float
-    sample_time: Optional[float]  # monotonic time of the newest encoder sample
-    sync_running: bool
-    send_errors: int
-    last_send_error: str
-    late_cycles: int
-    setpoints: dict = field(default_factory=dict)
-    bus_faults: list = field(default_factory=list)  # 'SYNC send failing: ...', ...
-    sync_errors: int = 0
-    rpdo_errors: int = 0
-    largest_receive_delay: float = 0.0  # s, frame receive time to its processing
-    largest_frame_gap: float = 0.0  # s, between a node's consecutive heartbeats (bus time)
-    settle_fault: str = ''  # drives that did not reach their held targets in SETTLE_TIMEOUT
 
 
 class DriveMaster:
@@ -776,49 +748,22 @@ class DriveMaster:
     def snapshot(self) -> Snapshot:
         """Copy of the master's view: node health, measured joints and feed, hold reason."""
         now = self._clock()
-        c = self.config
-        n = len(c.encoders)
-        encoder_period = c.control_period * int(c.encoder_sync_divider)
-        raw = np.full(2 * n, np.nan)
-        previous = np.full(2 * n, np.nan)
-        dt = np.full(2 * n, np.nan)
         with self._lock:
             health = self._health
-            nodes = [NodeStatus(**vars(node)) for node in health.nodes]
-            states = [cia402.state_of(d.statusword) for d in health.drives]
-            for j, e in enumerate(health.encoders):
-                if e.pitch is not None:
-                    raw[2 * j], raw[2 * j + 1] = e.pitch, e.yaw
-                if e.previous_pitch is not None:
-                    previous[2 * j], previous[2 * j + 1] = e.previous_pitch, e.previous_yaw
-                    interval = sample_interval(e, now, encoder_period, c.encoder_timeout)
-                    if interval is not None:  # else: stale, 0
-                        dt[2 * j:2 * j + 2] = interval
-            feed_drive = health.drives[-1]
-            feed_counts, feed_previous = feed_drive.position, feed_drive.previous_position
-            feed_dt = sample_interval(feed_drive, now, c.control_period, c.drive_timeout)
-            times = [e.pdo_time for e in health.encoders if e.pdo_time is not None]
-            encoder_scaling = self._encoder_scaling
+            samples = copy_samples(health, now, self.config)
             copied: Dict[str, Any] = {
+                'nodes': [NodeStatus(**vars(node)) for node in health.nodes],
+                'drive_state': [cia402.state_of(d.statusword) for d in health.drives],
                 'goal': self._goal, 'motion_allowed': self._motion_was_allowed,
                 'hold_reason': self._hold_reason, 'sync_running': self._sync_running,
                 'late_cycles': health.late_cycles,
                 'largest_receive_delay': health.largest_receive_delay,
                 'largest_frame_gap': health.largest_frame_gap,
                 'settle_fault': self._settle_fault}
-        feed_scaling = self.generator.feed_scaling
-        feed = float(feed_scaling.to_position(feed_counts)) if feed_counts is not None else \
-            float('nan')
-        feed_velocity = 0.0
-        if feed_counts is not None and feed_previous is not None and feed_dt:
-            feed_velocity = float(feed_scaling.to_velocity(feed_counts - feed_previous,
-                                                           feed_dt))
-        return Snapshot(
-            time=now, nodes=nodes, drive_state=states,
-            joint_positions=encoder_scaling.to_angles(raw),
-            joint_velocities=encoder_scaling.to_rates(raw - previous, dt), feed=feed,
-            feed_velocity=feed_velocity, sample_time=max(times) if times else None,
-            setpoints=self.generator.status(now), **copied, **self._sends.counts())
+            encoder_scaling = self._encoder_scaling
+        return Snapshot(time=now, setpoints=self.generator.status(now), **copied,
+                        **measure(samples, encoder_scaling, self.generator.feed_scaling),
+                        **self._sends.counts())
 
     @property
     def late_cycles(self) -> int:
