@@ -35,9 +35,9 @@ Lock order (a thread holding one may take only those after it; `doc/CONTRACTS.md
    Held only to copy fields in or out: never while calling the generator, canopen, the bus
    or a logger. canopen holds its `NmtMaster.state_update` while it runs the heartbeat
    callback, which takes `_lock`; so nothing that holds `_lock` may call into canopen.
-4. leaves, never held together with another lock: `_answers` (the pacing condition;
-   `_answered` is written under it only, other threads read the one int, atomic) and the
-   lock of `send_health.SendHealth` (send error counts, bus faults).
+4. leaves, never held together with another lock: the condition of `pacing.SyncPacing`
+   (its `answered` is written under it only, other threads read the one int, atomic) and
+   the lock of `send_health.SendHealth` (send error counts, bus faults).
 canopen's `Network.send_lock` is taken inside every send, under none of ours but 1.
 
 Life cycle (the bridge's lifecycle transitions map onto it one to one):
@@ -92,6 +92,7 @@ from snake_path_follower.hardware.motion_gate import hold_reason, MotionGate, SE
 from snake_path_follower.hardware.node_config import configure_drive, configure_encoder
 from snake_path_follower.hardware.node_health import (
     BUS_SILENCE, ERROR, NodeHealth, NodeStatus, OK, WARN)
+from snake_path_follower.hardware.pacing import SyncPacing
 from snake_path_follower.hardware.send_health import FAILING_CYCLES, SendHealth
 from snake_path_follower.hardware.setpoints import SetpointGenerator
 
@@ -131,15 +132,14 @@ class DriveMaster:
         self._own_bus = bus is None
         self._bus_factory = bus_factory
         self.network: Optional[canopen.Network] = None
-        # The lock order (module docstring): _control_lock, generator, _lock, _answers.
+        # The lock order (module docstring): _control_lock, generator, _lock, the leaves.
         self._control_lock = threading.Lock()
         self._lock = threading.Lock()
         self._stop = threading.Event()  # the control thread ends (deactivate)
         self._closing = threading.Event()  # the configurer thread ends (close)
-        # Control cycle pacing: the pacing drive's TPDO answers a SYNC (see _run).
-        self._answers = threading.Condition()
-        self._answered = 0
-        self._pacing = int(np.argmax([d.tpdo_cob_id for d in config.drives]))
+        # Control cycle pacing: the pacing drive's TPDO answers a SYNC (pacing.py).
+        self._pacer = SyncPacing([d.tpdo_cob_id for d in config.drives], config.control_period,
+                                 clock)
         self._thread: Optional[threading.Thread] = None
         # Frame times: the bus's receive timestamps where the master runs on the real clock
         # (node_health); a test's simulated clock times frames as they are seen.
@@ -168,7 +168,6 @@ class DriveMaster:
         self._sync_task: Any = None
         self._last_hold_reason: Optional[str] = None
         self._last_goal: Optional[Tuple[str, bool]] = None
-        self._sample_time: Optional[float] = None
         self._gate = MotionGate([d.name for d in config.drives], self.max_target_step,
                                 self._events)
         self._health_callbacks: List[Callable[[Snapshot], None]] = []
@@ -262,7 +261,7 @@ class DriveMaster:
         network = self.network
         with self._control_lock:
             self._health.resume()  # the time inactive is no late cycle
-            self._sample_time = None
+            self._pacer.begin()
             with self._lock:
                 self._motion_was_allowed = False
                 self._hold_reason = 'starting'
@@ -325,8 +324,7 @@ class DriveMaster:
                 self._goal = ol.GOAL_DISABLED
                 self._fault_reset_armed = False
             self._stop.set()
-            with self._answers:
-                self._answers.notify_all()
+            self._pacer.wake()
             self._thread.join(timeout=2.0)
             self._thread = None
             self._reconfigure.set()  # the configurer thread watches health from now on
@@ -370,16 +368,13 @@ class DriveMaster:
                 self._settle_fault = ''
             self._controlwords = [ol.CW_DISABLE_VOLTAGE] * len(c.drives)
             self._targets = [None] * len(c.drives)
-            self._pacing = int(np.argmax([d.tpdo_cob_id for d in c.drives]))
             self._last_hold_reason = None
             self._last_goal = None
-            self._sample_time = None
             self._gate.reset()
             self._configurers = {}
             self._events.reset()
             self._sends.reset()
-        with self._answers:
-            self._answered = 0
+        self._pacer.reset()
 
     # --- commands from the node ------------------------------------------------------------
     def enable(self, on: bool = True) -> None:
@@ -530,22 +525,20 @@ class DriveMaster:
         if len(data) < ol.DRIVE_TPDO.size:
             return
         statusword, position = ol.DRIVE_TPDO.unpack_from(data)
-        pacing = status is self._health.drives[self._pacing]
-        answered = self._answered + pacing  # counting this answer (only this thread counts)
+        pacing = status is self._health.drives[self._pacer.pacing]
+        answered = self._pacer.answered + pacing  # with this answer (only this thread counts)
         with self._lock:
             when = self._health.frame_time(timestamp)
             self._health.drive_tpdo(status, statusword, position, when, answered)
         if pacing:
-            with self._answers:  # a SYNC was answered: wake the control thread
-                self._answered += 1
-                self._answers.notify()
+            self._pacer.count()  # a SYNC was answered: wake the control thread
 
     def _on_encoder_tpdo(self, status: NodeStatus, data: bytes,
                          timestamp: Optional[float] = None) -> None:
         if len(data) < ol.ENCODER_TPDO.size:
             return
         pitch, yaw = ol.ENCODER_TPDO.unpack_from(data)
-        answered = self._answered
+        answered = self._pacer.answered
         with self._lock:
             when = self._health.frame_time(timestamp)
             self._health.encoder_tpdo(status, pitch, yaw, when, answered)
@@ -585,48 +578,20 @@ class DriveMaster:
                 self._sends.error(f'SYNC restart: {error}')
 
     def _run(self) -> None:
-        """
-        One control cycle per SYNC, paced by the pacing drive's TPDO that answers it.
-
-        SYNC -> TPDOs in -> setpoints -> RPDOs out before the next SYNC, so every drive gets
-        exactly one target per SYNC period (a free-running Python clock would drift against the
-        SYNC and sometimes send two targets in one period and none in the next, which the
-        drives turn into velocity ripple). The pacing drive is the one with the highest COB-ID
-        (its TPDO loses arbitration to the others', so when it arrives the whole SYNC's drive
-        answers are in); it answers once per SYNC, so counting its answers needs no time
-        window. A cycle that ran late finds the next answer already counted and runs at once,
-        once, for the newest SYNC. When the pacing drive is silent for 1.5 periods (by the
-        master's clock) the cycle runs anyway and the drive answering most recently paces.
-        """
-        period = self.config.control_period
-        handled = 0
-        last = self._clock()
-        while not self._stop.is_set():
-            with self._answers:
-                self._answers.wait_for(lambda: self._answered > handled or self._stop.is_set(),
-                                       timeout=0.5 * period)
-                answered = self._answered > handled
-                handled = self._answered
-            if self._stop.is_set():
-                break
-            now = self._clock()
-            if not answered:
-                if now - last < 1.5 * period:
-                    continue
-                self._choose_pacing_drive()
-            last = now
+        """Run one control cycle per SYNC, paced by the pacing drive's answer (pacing.py)."""
+        while True:
+            now = self._pacer.next_cycle(self._stop, self._drive_times)
+            if now is None:
+                return
             try:
                 with self._control_lock:
                     self._cycle(now)
             except Exception:  # noqa: B902 - the control loop must survive anything
                 self.log.exception('control cycle failed; holding')
 
-    def _choose_pacing_drive(self) -> None:
+    def _drive_times(self) -> List[Optional[float]]:
         with self._lock:
-            times = [d.pdo_time if d.pdo_time is not None else -np.inf
-                     for d in self._health.drives]
-        if np.isfinite(max(times)):
-            self._pacing = int(np.argmax(times))
+            return [d.pdo_time for d in self._health.drives]
 
     def _cycle(self, now: float) -> None:
         """One control cycle (under `_control_lock`): judge, decide, send every drive's RPDO."""
@@ -667,7 +632,7 @@ class DriveMaster:
                 hold = f'measured cable lengths inconsistent: {error}'
         if motion:
             encoders = self._encoder_angles() if self.generator.loop is not None else None
-            counts = self.generator.step(self._setpoint_time(now), encoders)
+            counts = self.generator.step(self._pacer.sample_time(now), encoders)
             hold = IDLE if self.generator.command_timed_out(now) else ''
         else:
             self.generator.hold()
@@ -716,30 +681,10 @@ class DriveMaster:
             scaling = self._encoder_scaling
         return scaling.to_angles(raw), times
 
-    def _setpoint_time(self, now: float) -> float:
-        """
-        Time the setpoints of this cycle are sampled at: on the SYNC grid, not `now`.
-
-        Cycles start when the TPDOs arrive, which jitters by milliseconds; the drives apply
-        the targets at the (kernel-timed) SYNC. Sampling the trajectory at cycle times would
-        turn that jitter into velocity ripple (3 ms in 10 ms = 30 %), so the sample time
-        advances by whole SYNC periods, at least one per cycle: it never goes back, so the
-        targets never step backwards along a trajectory that goes forwards. After a long gap
-        (a hold, a stalled process) it is re-anchored at `now`.
-        """
-        period = self.config.control_period
-        previous = self._sample_time
-        if previous is None or now - previous > 10 * period:
-            sample = now
-        else:
-            sample = previous + max(1, round((now - previous) / period)) * period
-        self._sample_time = sample
-        return sample
-
     def _update_health(self, now: float) -> bool:
         """Judge every node (node_health) and log what changed; True when any level changed."""
         with self._lock:
-            changed, events = self._health.judge(now, self.active, self._answered,
+            changed, events = self._health.judge(now, self.active, self._pacer.answered,
                                                  self._started_at)
         self._events.nodes(events)
         return changed
