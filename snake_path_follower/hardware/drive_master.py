@@ -2,9 +2,12 @@
 CANopen master of the snake: CiA 402 drives in CSP and joint encoder modules (no ROS).
 
 Its parts: `node_health` (what each node's frames say, ok / stale / fault), `cia402` (the state
-machine, one controlword and target per drive and SYNC), `node_config` (SDO configuration),
-`cable_model` scalings (counts <-> SI units), `event_log`, `canopen_adapter` (every workaround
-for the pinned canopen). This module orchestrates them: life cycle, control cycle, snapshots.
+machine, one controlword and target per drive and SYNC), `motion_gate` (when the drives may
+move, why they hold), `pacing` (one cycle per SYNC answer, setpoint sample times),
+`send_health` (send errors, bus faults), `node_config` (SDO configuration), `master_view`
+(snapshots), `cable_model` scalings (counts <-> SI units), `event_log`, `canopen_adapter`
+(every workaround for the pinned canopen). This module orchestrates them: life cycle, the
+configurer thread, the receive callbacks, the control cycle.
 canopen serves NMT (`NmtMaster.send_command`), heartbeats and EMCYs (its consumers'
 callbacks) and SDO / PDO configuration; the per-SYNC traffic (19 RPDOs out, 25 TPDOs in) is
 plain `struct` on raw frames (issue #13: CPU).
@@ -66,8 +69,9 @@ Staleness is judged on the bus's own time (`node_health`). The socket gets a rec
 for a second of frames (`can_bus.RECEIVE_BUFFER`), so frames wait for a late receive thread
 instead of being dropped. Events are logged once each (`event_log`).
 
-Over 500 lines: the orchestration of the threads above and the lock order they follow are
-easier to check in one file than spread over several.
+Over 500 lines (about 730): what is left is the orchestration above (life cycle, configurer
+thread, receive callbacks, control cycle), and all of it shares the state and locks of the lock
+order; in one file that order can be checked against every place a lock is taken.
 """
 
 import logging
