@@ -23,7 +23,7 @@ from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
-from snake_path_follower.core.kinematics import joint_names
+from snake_path_follower.core.kinematics import FEED_JOINT, joint_names
 from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.cable_model import (
     CableModel, DriveLimits, EncoderScaling, FeedScaling, ServoScaling)
@@ -271,7 +271,7 @@ class BusConfig:
         feed = int(v['feed_node_id'])
         ends = self.feed_scaling().to_counts(np.asarray(v['feed_travel'], float))
         self.drives.append(DriveConfig(
-            'feed', feed, 'feed', rpdo_cob_id=v['rpdo_cob_base'] + feed,
+            FEED_JOINT, feed, 'feed', rpdo_cob_id=v['rpdo_cob_base'] + feed,  # joint's name
             tpdo_cob_id=v['tpdo_cob_base'] + feed,
             min_counts=ol.clamp_int32(math.floor(min(ends))),
             max_counts=ol.clamp_int32(math.ceil(max(ends)))))
