@@ -331,5 +331,12 @@ def test_tpdos_are_decoded_by_the_master_alone_heartbeats_and_emcys_by_canopen()
             assert network.subscribers[ol.EMCY_BASE + entry.node_id] == [node.emcy.on_emcy]
         rig.sync(3)
         assert rig.master.snapshot().nodes[0].heartbeat_time is not None
+        drive = rig.config.drives[4]
+        rig.mock.inject_fault(drive.node_id, 0x2310)
+        rig.sync_until(lambda: next(n for n in rig.master.snapshot().nodes
+                                    if n.node_id == drive.node_id).emcy_code == 0x2310,
+                       50, 'EMCY taken from the consumer of canopen')
+        emcy = network[drive.node_id].emcy
+        assert emcy.log == [] and emcy.active == []  # canopen keeps no EMCY for days
     finally:
         rig.close()

@@ -20,12 +20,16 @@ What it needs beyond that is here, one function per gap, each with its reason:
   filtered (`_QuietCyclicSendErrors`).
 - `sync_stopped`: python-can's thread-based task says `stopped`; other tasks do not (no ABC
   attribute), so it is read with a default.
+- `on_emcy`: `EmcyConsumer` appends every EMCY to its `log` (and the active ones to `active`)
+  for as long as the node lives, and a master runs for days; the master keeps its own state
+  of each node's error, so the lists are emptied (`EmcyConsumer.reset`) after each callback.
 """
 
 import logging
 from typing import Callable
 
 import can
+from canopen.emcy import EmcyConsumer, EmcyError
 from canopen.pdo.base import PdoMap
 
 
@@ -65,3 +69,11 @@ def start_sync(bus: can.BusABC, cob_id: int, period: float,
 def sync_stopped(task: can.broadcastmanager.CyclicSendTaskABC) -> bool:
     """Say whether a periodic send ended by itself (where the task can tell)."""
     return bool(getattr(task, 'stopped', False))
+
+
+def on_emcy(consumer: EmcyConsumer, callback: Callable[[EmcyError], None]) -> None:
+    """Call `callback(entry)` for every EMCY `consumer` takes, keeping none of them."""
+    def take(entry: EmcyError) -> None:
+        callback(entry)
+        consumer.reset()
+    consumer.add_callback(take)

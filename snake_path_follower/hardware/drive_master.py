@@ -522,7 +522,8 @@ class DriveMaster:
         network.subscribe(tpdo_cob_id, lambda _id, data, t: on_tpdo(status, data, t))
         node.nmt.add_heartbeat_callback(
             lambda state: self._on_heartbeat(status, state, node.nmt.timestamp))
-        node.emcy.add_callback(lambda entry: self._on_emcy(status, entry.code, entry.timestamp))
+        canopen_adapter.on_emcy(
+            node.emcy, lambda entry: self._on_emcy(status, entry.code, entry.timestamp))
 
     def _on_drive_tpdo(self, status: NodeStatus, data: bytes,
                        timestamp: Optional[float] = None) -> None:
