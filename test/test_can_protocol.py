@@ -15,7 +15,7 @@ from can_rig import FlakyBus, Rig, SteppedRig
 import numpy as np
 import pytest
 from ros_support import wait_for
-from snake_path_follower.hardware import object_layout as ol
+from snake_path_follower.hardware import cia402, object_layout as ol
 from snake_path_follower.hardware.bus_config import BusConfig
 
 
@@ -76,7 +76,7 @@ def test_start_up_configures_every_node_by_sdo_then_starts_them(rig):
 
 
 def _state(data):
-    return ol.decode_state(struct.unpack('<Hl', data)[0])
+    return cia402.decode_state(struct.unpack('<Hl', data)[0])
 
 
 def _target(data):
@@ -314,5 +314,29 @@ def test_nodes_that_do_not_answer_are_reported_and_nothing_moves():
         assert all(n.health == 'stale' and 'SDO configuration failed' in n.message
                    for n in missing)
         assert not snapshot.motion_allowed
+    finally:
+        rig.close()
+
+
+def test_tpdos_are_decoded_by_the_master_alone_heartbeats_and_emcys_by_canopen():
+    rig = SteppedRig()
+    try:
+        network = rig.master.network
+        for entry in rig.config.drives + rig.config.encoders:
+            node = network[entry.node_id]
+            tpdo = network.subscribers[entry.tpdo_cob_id]
+            assert len(tpdo) == 1 and node.tpdo[1].on_message not in tpdo  # issue #13: CPU
+            assert network.subscribers[ol.HEARTBEAT_BASE + entry.node_id] == [
+                node.nmt.on_heartbeat]
+            assert network.subscribers[ol.EMCY_BASE + entry.node_id] == [node.emcy.on_emcy]
+        rig.sync(3)
+        assert rig.master.snapshot().nodes[0].heartbeat_time is not None
+        drive = rig.config.drives[4]
+        rig.mock.inject_fault(drive.node_id, 0x2310)
+        rig.sync_until(lambda: next(n for n in rig.master.snapshot().nodes
+                                    if n.node_id == drive.node_id).emcy_code == 0x2310,
+                       50, 'EMCY taken from the consumer of canopen')
+        emcy = network[drive.node_id].emcy
+        assert emcy.log == [] and emcy.active == []  # canopen keeps no EMCY for days
     finally:
         rig.close()

@@ -13,6 +13,7 @@ The master and the simulated robot open their bus here, so the code that runs on
 """
 
 import socket
+from typing import Any, Dict
 
 import can
 
@@ -30,7 +31,7 @@ def _exactly(cob_id):
     return {'can_id': cob_id, 'can_mask': 0x7FF, 'extended': False}
 
 
-def master_filters(config) -> list:
+def master_filters(config: Any) -> list:
     """
     Return the frames the master consumes: drive and encoder TPDOs, EMCY, SDO, heartbeats.
 
@@ -44,7 +45,7 @@ def master_filters(config) -> list:
                                                     ol.HEARTBEAT_BASE})]
 
 
-def device_filters(config) -> list:
+def device_filters(config: Any) -> list:
     """Return the frames the simulated devices consume: NMT, SYNC, RPDOs, SDO requests."""
     rpdo = {d.rpdo_cob_id & _FUNCTION for d in config.drives}
     return [_exactly(ol.NMT_COB_ID), _exactly(ol.SYNC_COB_ID)] + [
@@ -76,7 +77,7 @@ def enlarge_receive_buffer(bus: can.BusABC) -> None:
 
 def open_bus(interface: str, channel: str, bitrate: int, udp_port: int) -> can.BusABC:
     """Return a python-can Bus (receive buffer enlarged); raise CanInitializationError why."""
-    options = {}
+    options: Dict[str, Any] = {}
     if interface == 'udp_multicast':
         options['port'] = int(udp_port)
         options['fd'] = False  # classic CAN frames only, as on the robot's bus

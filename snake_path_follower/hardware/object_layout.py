@@ -38,6 +38,7 @@ Encoder module objects and PDO (CiA 406 encoder profile, multi-sensor device)
 """
 
 import struct
+from typing import Tuple
 
 import canopen
 from canopen.objectdictionary import datatypes
@@ -145,18 +146,7 @@ QUICK_STOP_ACTIVE = 'QUICK STOP ACTIVE'
 FAULT_REACTION_ACTIVE = 'FAULT REACTION ACTIVE'
 FAULT = 'FAULT'
 UNKNOWN = 'UNKNOWN'
-
-# (mask, value, state) as in CiA 402 (the same table as canopen's BaseNode402).
-_STATE_TABLE = (
-    (0x4F, 0x00, NOT_READY_TO_SWITCH_ON),
-    (0x4F, 0x40, SWITCH_ON_DISABLED),
-    (0x6F, 0x21, READY_TO_SWITCH_ON),
-    (0x6F, 0x23, SWITCHED_ON),
-    (0x6F, 0x27, OPERATION_ENABLED),
-    (0x6F, 0x07, QUICK_STOP_ACTIVE),
-    (0x4F, 0x0F, FAULT_REACTION_ACTIVE),
-    (0x4F, 0x08, FAULT),
-)
+# (Decoding a statusword and walking the states: `cia402`, on canopen's State402 table.)
 
 # Statusword a simulated drive reports in each state (voltage and remote bits set).
 STATUSWORD_OF_STATE = {
@@ -226,59 +216,12 @@ ENCODER_REQUIREMENTS = (
 )
 
 
-def decode_state(statusword):
-    """Return the CiA 402 state name of a statusword."""
-    for mask, value, state in _STATE_TABLE:
-        if statusword & mask == value:
-            return state
-    return UNKNOWN
-
-
-def next_controlword(state, goal, previous_controlword=0):
-    """
-    Controlword that moves a drive in `state` one transition towards `goal`.
-
-    Sent in the RPDO every control period while the statusword (TPDO) is watched, this walks
-    all drives through the state machine at once, one transition per period: enabled =
-    SWITCH ON DISABLED -> shutdown -> READY TO SWITCH ON -> switch on -> SWITCHED ON -> enable
-    operation -> OPERATION ENABLED; a FAULT is reset by a rising edge of bit 7 (the controlword
-    alternates 0x00 / 0x80); QUICK STOP ACTIVE is left through disable voltage.
-    disabled = shutdown (READY TO SWITCH ON, power stage off); quick_stop = quick stop command
-    from OPERATION ENABLED (the drive then ramps down and goes to SWITCH ON DISABLED).
-    """
-    if goal == GOAL_QUICK_STOP:
-        if state in (OPERATION_ENABLED, QUICK_STOP_ACTIVE):
-            return CW_QUICK_STOP
-        return CW_DISABLE_VOLTAGE
-    if state in (FAULT, FAULT_REACTION_ACTIVE):
-        if goal != GOAL_ENABLED or state == FAULT_REACTION_ACTIVE:
-            return CW_DISABLE_VOLTAGE
-        # Rising edge on bit 7: alternate between 0 and fault reset.
-        if previous_controlword & CW_BIT_FAULT_RESET:
-            return CW_DISABLE_VOLTAGE
-        return CW_FAULT_RESET
-    if goal == GOAL_DISABLED:
-        if state == QUICK_STOP_ACTIVE:
-            return CW_QUICK_STOP  # let the ramp finish; the drive then disables itself
-        return CW_SHUTDOWN
-    # goal enabled
-    if state == SWITCH_ON_DISABLED:
-        return CW_SHUTDOWN
-    if state == READY_TO_SWITCH_ON:
-        return CW_SWITCH_ON
-    if state in (SWITCHED_ON, OPERATION_ENABLED):
-        return CW_ENABLE_OPERATION
-    if state == QUICK_STOP_ACTIVE:
-        return CW_DISABLE_VOLTAGE
-    return CW_SHUTDOWN  # NOT READY TO SWITCH ON / UNKNOWN: wait in a harmless command
-
-
-def mapping_entry(index, subindex, bits):
+def mapping_entry(index: int, subindex: int, bits: int) -> int:
     """PDO mapping entry (U32): index << 16 | subindex << 8 | length in bits."""
     return (index << 16) | (subindex << 8) | bits
 
 
-def interpolation_period(period_s):
+def interpolation_period(period_s: float) -> Tuple[int, int]:
     """Return 0x60C2 (value, index) for a SYNC period (s): value * 10^index s, value <= 255."""
     for index in (-3, -4, -5, -6):
         value = round(period_s / 10.0 ** index)
@@ -288,7 +231,7 @@ def interpolation_period(period_s):
                      '(value * 10^index, value 1..255)')
 
 
-def clamp_int32(value):
+def clamp_int32(value: float) -> int:
     """Round to an integer within I32."""
     return max(INT32_MIN, min(INT32_MAX, int(round(value))))
 
@@ -348,7 +291,7 @@ def _communication_objects(od, node_id, device_type, product_code):
     ]))
 
 
-def drive_dictionary(node_id):
+def drive_dictionary(node_id: int) -> canopen.ObjectDictionary:
     """Object dictionary of a CiA 402 drive with the PDO layout above (defaults = layout)."""
     od = canopen.ObjectDictionary()
     od.node_id = node_id
@@ -387,7 +330,7 @@ def drive_dictionary(node_id):
     return od
 
 
-def encoder_dictionary(node_id, sync_divider=1):
+def encoder_dictionary(node_id: int, sync_divider: int = 1) -> canopen.ObjectDictionary:
     """Object dictionary of a joint encoder module (pitch and yaw in TPDO1)."""
     od = canopen.ObjectDictionary()
     od.node_id = node_id
@@ -406,7 +349,7 @@ def encoder_dictionary(node_id, sync_divider=1):
 
 
 # --- bus load --------------------------------------------------------------------------
-def frame_bits(data_bytes, worst_case_stuffing=True):
+def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:
     """
     Bits a CAN 2.0A (11-bit id) data frame occupies on the bus, interframe space included.
 
