@@ -295,25 +295,6 @@ class RobotDescription:
         return SnakeModel(np.array(self.link_lengths), np.array(self.joint_limits),
                           feed_stroke=self.stroke)
 
-    def cable_model(self):
-        from snake_path_follower.hardware.cable_model import CableModel
-        return CableModel(self.n_sections, self.hole_radius, self.disk_offset,
-                          self.section_phase, link_lengths=self.link_lengths)
-
-    def servo_scalings(self):
-        """One ServoScaling per cable drive (section by section, cable 0..2)."""
-        from snake_path_follower.hardware.cable_model import ServoScaling
-        return [ServoScaling(self.pulley_radius, self.gear_ratio, self.counts_per_rev,
-                             direction=self.cable_directions[i],
-                             zero_offset=self.cable_zero_offsets[i],
-                             pretension=self.pretension)
-                for i in range(3 * self.n_sections)]
-
-    def feed_scaling(self):
-        from snake_path_follower.hardware.cable_model import FeedScaling
-        return FeedScaling(self.feed_counts_per_metre, self.feed_direction,
-                           self.feed_zero_offset)
-
     # ------------------------------------------------------------------ exchange
 
     def to_dict(self):

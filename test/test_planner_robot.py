@@ -31,6 +31,7 @@ import numpy as np
 import pytest
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
+from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.object_layout import DRIVE_TPDO
 from snake_path_follower.nodes.conversions import interleave
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
@@ -215,7 +216,7 @@ def test_joint_states_stop_pause_with_error_and_go_on_when_back(ros, tmp_path):
 def feed_on_the_wire(trace, description):
     """Return the feed drive's reports in a CAN trace as [(time.time() s, feed m)]."""
     cob_id = description.tpdo_cob_base + description.feed_node_id
-    scaling = description.feed_scaling()
+    scaling = BusConfig.from_description(description).feed_scaling()
     return [(msg.timestamp, float(scaling.to_position(DRIVE_TPDO.unpack(msg.data)[1])))
             for msg in can.LogReader(trace)
             if msg.arbitration_id == cob_id and len(msg.data) == DRIVE_TPDO.size]

@@ -126,15 +126,24 @@ class BusConfig:
     def joint_limits(self) -> np.ndarray:
         return np.array(self.robot.joint_limits, dtype=float)
 
+    # The hardware's objects built from the description: here, not on RobotDescription,
+    # so that the description (below hardware in the layers) imports nothing of it.
     def cable_model(self) -> CableModel:
-        return self.robot.cable_model()
+        r = self.robot
+        return CableModel(r.n_sections, r.hole_radius, r.disk_offset, r.section_phase,
+                          link_lengths=r.link_lengths)
 
     def servo_scalings(self) -> List[ServoScaling]:
-        """One ServoScaling per cable drive (in drive order)."""
-        return self.robot.servo_scalings()
+        """One ServoScaling per cable drive (section by section, cable 0..2)."""
+        r = self.robot
+        return [ServoScaling(r.pulley_radius, r.gear_ratio, r.counts_per_rev,
+                             direction=r.cable_directions[i],
+                             zero_offset=r.cable_zero_offsets[i], pretension=r.pretension)
+                for i in range(3 * r.n_sections)]
 
     def feed_scaling(self) -> FeedScaling:
-        return self.robot.feed_scaling()
+        r = self.robot
+        return FeedScaling(r.feed_counts_per_metre, r.feed_direction, r.feed_zero_offset)
 
     def encoder_scaling(self) -> EncoderScaling:
         """Return the EncoderScaling of every encoder channel (planner order)."""
