@@ -32,26 +32,9 @@ TOP_LEVEL = {
 ROS_FREE = ('core', 'shared', 'hardware', 'planning')
 ROS_MODULES = ('rclpy', 'rcl_interfaces', 'rosidl_runtime_py', 'rosidl_parser', 'rosgraph_msgs',
                'builtin_interfaces', 'ament_index_python', 'launch', 'launch_ros', 'rosbag2_py')
-# Known upward imports, each with the reason it is still there. (importer, imported): reason.
-ALLOWED_UPWARD = {
-    (PACKAGE + '.robot_description', PACKAGE + '.hardware.cable_model'):
-        # RobotDescription.cable_model(), servo_scalings() and feed_scaling() build the
-        # hardware's objects, importing it inside the methods (hardware's bus_config imports
-        # robot_description at module level). To go when those factories move into hardware/
-        # (the hardware package is being reworked on another branch).
-        'factories of hardware objects on the description',
-}
-# Modules allowed over MAX_LINES without a reason in their docstring.
+# A module over MAX_LINES says why in its docstring, in these words.
 MAX_LINES = 500
 LONG_MODULE_REASON = 'over 500 lines because'
-LONG_EXEMPT = {
-    # Being split on the hardware branch; the exemption goes when that branch is merged.
-    PACKAGE + '.hardware.drive_master',
-    # Also worked on by the hardware branch (603 and 596 lines): split, or given their
-    # reason, there; the exemptions go at the merge.
-    PACKAGE + '.hardware.setpoints',
-    PACKAGE + '.nodes.hardware_bridge',
-}
 
 
 def package_modules():
@@ -141,18 +124,11 @@ def test_imports_only_go_downward():
             target = internal_target(name) if name.split('.')[0] == PACKAGE else None
             if target is None:
                 continue
-            if LAYERS.index(layer_of(target)) > own and (module, target) not in ALLOWED_UPWARD:
+            if LAYERS.index(layer_of(target)) > own:
                 offences.append(f'{where(path, line)}: {module} ({layer_of(module)}) imports '
                                 f'{target} ({layer_of(target)})')
     print('\n'.join(offences))
     assert not offences, 'imports going up a layer:\n' + '\n'.join(offences)
-
-
-def test_the_allowed_upward_imports_are_still_there():
-    # An exemption that is no longer needed is removed, not kept "just in case".
-    found = {(module, internal_target(name)) for module, path in MODULES.items()
-             for _, name in imports_of(module, path) if name.startswith(PACKAGE + '.')}
-    assert set(ALLOWED_UPWARD) <= found, set(ALLOWED_UPWARD) - found
 
 
 def test_nothing_outside_tools_imports_tools():
@@ -179,7 +155,7 @@ def test_no_module_is_over_500_lines_without_a_reason():
             text = stream.read()
         lines = text.count('\n')
         docstring = ast.get_docstring(ast.parse(text)) or ''
-        if lines > MAX_LINES and module not in LONG_EXEMPT and \
+        if lines > MAX_LINES and \
                 LONG_MODULE_REASON not in ' '.join(docstring.split()):
             offences.append(f'{where(path, 1)}: {lines} lines and no "{LONG_MODULE_REASON} ..."'
                             ' in its docstring')

@@ -16,7 +16,7 @@ CHECKED = [
     'snake_path_follower/core',
     'snake_path_follower/robot_description.py',
     'snake_path_follower/path_files.py',
-    # 'snake_path_follower/hardware': added by the hardware branch (being reworked there).
+    'snake_path_follower/hardware',
     'snake_path_follower/planning',
     'snake_path_follower/nodes',
 ]

@@ -69,9 +69,9 @@ Staleness is judged on the bus's own time (`node_health`). The socket gets a rec
 for a second of frames (`can_bus.RECEIVE_BUFFER`), so frames wait for a late receive thread
 instead of being dropped. Events are logged once each (`event_log`).
 
-Over 500 lines (about 730): what is left is the orchestration above (life cycle, configurer
-thread, receive callbacks, control cycle), and all of it shares the state and locks of the lock
-order; in one file that order can be checked against every place a lock is taken.
+The module is over 500 lines because what is left is the orchestration above (life cycle,
+configurer thread, receive callbacks, control cycle), and all of it shares the state and locks
+of the lock order; in one file that order can be checked against every place a lock is taken.
 """
 
 import logging

@@ -49,9 +49,9 @@ nominal + the encoder correction, limited to the cone, and it is this corrected 
 step is clamped to the joint limit, cable travel and cable speed. Off, the target is the nominal
 setpoint (the correction is zero).
 
-Over 500 lines (about 610): the generator's interpolation, limits, clamps and start of motion
-all read and write one setpoint state under one lock; kept together, every step that touches
-it is in one place (issue #15 left this module as it is).
+The module is over 500 lines because the generator's interpolation, limits, clamps and start of
+motion all read and write one setpoint state under one lock; kept together, every step that
+touches it is in one place.
 """
 
 import math

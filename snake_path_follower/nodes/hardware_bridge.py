@@ -37,8 +37,9 @@ of config/robot.yaml, shared with the planner and the simulated robot),
 (the robot: socketcan, can0, 1 Mbit/s). config/mock.yaml points the same bridge at the
 simulated robot (`mock_robot`, a process of its own) on a udp_multicast bus: only the
 configuration differs.
-About 600 lines: one LifecycleNode class, its transitions, services, subscriptions and
-diagnostics, each a thin call into the CAN side; they share the node's state and lock.
+The module is over 500 lines because it is one LifecycleNode class: its transitions, services,
+subscriptions and diagnostics, each a thin call into the CAN side; they share the node's state
+and lock.
 """
 
 import threading
