@@ -10,6 +10,7 @@ Two ways a test talks to the nodes:
 Waiting is always for a condition with a deadline (`wait_for`), never a fixed sleep.
 """
 
+import socket
 import threading
 import time
 
@@ -19,6 +20,15 @@ from snake_path_follower.nodes.qos import LATCHED_PATH  # noqa: F401
 from snake_path_follower.nodes.spin import make_executor
 from snake_path_follower.tools.node_processes import (  # noqa: F401
     installed_config, installed_executable, NodeProcess, private_bus, SimulatedRobot)
+
+
+def socketcan_available():
+    """Tell whether this kernel has SocketCAN (then a can0 may exist and open)."""
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        return True
+    except (AttributeError, OSError):
+        return False
 
 
 def wait_for(predicate, timeout, interval=0.01, what='condition'):

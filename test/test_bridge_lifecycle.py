@@ -8,13 +8,13 @@ their own on a udp_multicast bus (ros_support.SimulatedRobot); the test calls
 reached the drives; the bridge's own status says its lifecycle state.
 """
 
-import socket
 
 from diagnostic_msgs.msg import DiagnosticArray
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
-from ros_support import installed_config, NodeProcess, SimulatedRobot, wait_for
+from ros_support import installed_config, NodeProcess, SimulatedRobot, socketcan_available
+from ros_support import wait_for
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
@@ -166,15 +166,7 @@ def test_shutdown_from_every_state_leaves_the_drives_disabled(ros, managed, path
     assert managed.bridge.stop() == 0, managed.bridge.output()
 
 
-def _socketcan_available():
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-        return True
-    except (AttributeError, OSError):
-        return False
-
-
-@pytest.mark.skipif(_socketcan_available(), reason='this machine has SocketCAN: can0 may exist')
+@pytest.mark.skipif(socketcan_available(), reason='this machine has SocketCAN: can0 may exist')
 def test_a_configure_that_cannot_open_the_bus_fails_and_stays_unconfigured(ros):
     with NodeProcess('hardware_bridge', [installed_config('robot.yaml')],
                      {'autostart': False}) as process:

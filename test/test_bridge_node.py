@@ -17,14 +17,14 @@ Stated tolerances (mock: drive lag 20 ms, encoders every 50 ms, 14-bit encoders)
 import itertools
 import math
 import re
-import socket
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_support import installed_config, NodeProcess, SimulatedRobot, wait_for
+from ros_support import installed_config, NodeProcess, SimulatedRobot, socketcan_available
+from ros_support import wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.drive_master import IDLE
@@ -335,15 +335,7 @@ def test_installed_executables_bridge_and_simulated_robot_in_two_processes(ros):
     assert robot.process.returncode == 0, robot.output()
 
 
-def _socketcan_available():
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-        return True
-    except (AttributeError, OSError):
-        return False
-
-
-@pytest.mark.skipif(_socketcan_available(), reason='this machine has SocketCAN: can0 may exist')
+@pytest.mark.skipif(socketcan_available(), reason='this machine has SocketCAN: can0 may exist')
 def test_robot_config_without_socketcan_exits_with_the_reason():
     with NodeProcess('hardware_bridge', [installed_config('robot.yaml')]) as process:
         wait_for(lambda: not process.alive(), 20.0, what='exit without SocketCAN')

@@ -21,6 +21,7 @@ import threading
 import can
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from snake_path_follower.hardware import object_layout as ol
 from snake_path_follower.hardware.bus_config import ConfigError
 from snake_path_follower.hardware.can_bus import device_filters, open_bus
 from snake_path_follower.hardware.mock_robot import MockRobot
@@ -131,7 +132,7 @@ class MockRobotNode(Node):
                          KeyValue(key='drive_states', value=', '.join(
                              f'{state}: {count}' for state, count in counted.items())),
                          KeyValue(key='enabled_drives',
-                                  value=str(counted.get('OPERATION ENABLED', 0))),
+                                  value=str(counted.get(ol.OPERATION_ENABLED, 0))),
                          KeyValue(key='last_rejection', value=rejection)]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
