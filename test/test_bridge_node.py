@@ -207,7 +207,7 @@ def test_malformed_commands_are_rejected_and_nothing_moves(ros, bridges):
         assert reason in values(item)['last_rejection']
     wait_for(lambda: len(states) > 5, 2.0, what='joint_states')
     assert np.all(np.abs(np.array(states.last().position)) < 1e-3)
-    assert bridge.generator.status()['joint_command_age'] is None  # no segment was started
+    assert bridge.generator.status().joint_command_age is None  # no segment was started
 
 
 @pytest.mark.parametrize('fault, node_id, name, message', [

@@ -112,7 +112,7 @@ def check_limits(gen, log):
 def test_open_loop_settles_a_tenth_short_of_the_command():
     gen, plant, log = simulate(POSE, 3.0, closed_loop=False)
     assert 0.09 <= relative_error(POSE, plant.joints) <= 0.11
-    assert gen.status()['closed_loop'] is None
+    assert gen.status().closed_loop is None
     assert not np.any(gen.correction)
 
 
@@ -120,9 +120,9 @@ def test_closed_loop_removes_the_stretch_error_within_its_bound():
     gen, plant, log = simulate(POSE, 3.0, closed_loop=True)
     assert relative_error(POSE, plant.joints) < 0.005
     # The correction is what the stretch takes: c = p * e / (1 - e), about 0.033 rad here.
-    status = gen.status()['closed_loop']
-    assert 0.03 < status['max_correction'] < gen.config.closed_loop_max_correction
-    assert status['at_bound'] == 0 and status['updates'] > 50
+    status = gen.status().closed_loop
+    assert 0.03 < status.max_correction < gen.config.closed_loop_max_correction
+    assert status.at_bound == 0 and status.updates > 50
     check_limits(gen, log)
     # Settled within 3 time constants, not ringing: from 1.5 s on the error only falls.
     error = [relative_error(POSE, row[1]) for row in log if row[0] >= 1.5]
@@ -135,7 +135,7 @@ def test_the_correction_never_bends_a_joint_beyond_its_limit():
     command[0], command[1] = limit * math.cos(0.3), limit * math.sin(0.3)  # on the cone
     gen, plant, log = simulate(command, 3.0, closed_loop=True)
     check_limits(gen, log)
-    assert gen.status()['closed_loop']['limited'] > 0
+    assert gen.status().closed_loop.limited > 0
     # The joint on its limit stays short by the stretch (the loop may not push it further);
     # the others are corrected.
     assert 0.08 < abs(bending(*plant.joints[0:2]) - limit) / limit < 0.12
@@ -147,8 +147,8 @@ def test_the_correction_is_bounded_and_reported_at_the_bound():
                                closed_loop_max_correction=0.05)
     corrections = np.array([row[3] for row in log])
     assert np.max(np.abs(corrections)) <= 0.05 + 1e-12
-    status = gen.status()['closed_loop']
-    assert status['at_bound'] >= 1 and status['max_correction'] == pytest.approx(0.05)
+    status = gen.status().closed_loop
+    assert status.at_bound >= 1 and status.max_correction == pytest.approx(0.05)
     check_limits(gen, log)
     # Still better than open loop: the bound is 0.05 rad of the 0.13 rad the stretch takes.
     assert relative_error(POSE, plant.joints) < 0.25
@@ -176,7 +176,7 @@ def test_the_correction_freezes_when_commands_stop_and_keeps_through_a_hold():
     simulate(POSE, 0.5, start=(gen, plant, 2.5))
     assert np.any(gen.correction)
     gen.zero_cables(plant.counts)
-    assert not np.any(gen.correction) and gen.status()['closed_loop']['max_correction'] == 0
+    assert not np.any(gen.correction) and gen.status().closed_loop.max_correction == 0
 
 
 def test_only_fresh_samples_are_integrated_once_against_the_delayed_setpoint():
@@ -200,7 +200,7 @@ def test_only_fresh_samples_are_integrated_once_against_the_delayed_setpoint():
     loop.record(1.3, [1.0, -1.0])
     for k in range(40):
         loop.update([0.0, 0.0], [1.25 + 0.001 * k] * 2, now=1.26)
-    assert np.allclose(loop.correction, [0.1, -0.1]) and loop.status()['at_bound'] == 2
+    assert np.allclose(loop.correction, [0.1, -0.1]) and loop.status().at_bound == 2
 
 
 @pytest.mark.parametrize('settings, reason', [
@@ -249,7 +249,7 @@ def test_on_the_bus_the_loop_brings_the_mock_within_two_percent():
                 run(0.6)
                 assert 0.09 <= error() <= 0.11
             results[closed] = (error(), settle if closed else None,
-                               rig.master.snapshot().setpoints['closed_loop'])
+                               rig.master.snapshot().setpoints.closed_loop)
             step = rig.config.max_cable_speed * rig.config.control_period \
                 * rig.config.servo_scalings()[0].counts_per_metre
             for drive in rig.config.drives[:-1]:
@@ -260,7 +260,7 @@ def test_on_the_bus_the_loop_brings_the_mock_within_two_percent():
         finally:
             rig.close()
     error, settle, status = results[True]
-    assert status['max_correction'] <= rig.config.closed_loop_max_correction
-    assert status['at_bound'] == 0
+    assert status.max_correction <= rig.config.closed_loop_max_correction
+    assert status.at_bound == 0
     print(f'open loop {100 * results[False][0]:.1f} %, closed loop < 2 % after {settle:.1f} s, '
-          f'{100 * error:.2f} % 2 s later, max correction {status["max_correction"]:.4f} rad')
+          f'{100 * error:.2f} % 2 s later, max correction {status.max_correction:.4f} rad')

@@ -74,7 +74,7 @@ def test_no_target_step_beyond_the_speed_limit_in_any_cycle_across_every_start_o
             assert rig.enabled(), rig.master.snapshot().hold_reason
         stream.run(80, commanding=False)  # commands time out: hold
         stream.run(80)  # a new command stream
-        assert rig.generator.status()['clamp_counts']['cable_speed'] > 0  # the limit worked
+        assert rig.generator.status().clamp_counts['cable_speed'] > 0  # the limit worked
         worst = {}
         for i, drive in enumerate(c.drives):
             targets = _targets(rig, drive)

@@ -84,8 +84,8 @@ def test_command_beyond_the_joint_limit_is_clamped_onto_it_and_reported():
     assert np.all(bend <= math.radians(30.0) + 1e-9)
     assert bend[-1, 1] == pytest.approx(math.radians(30.0), abs=1e-6)
     assert position[-1, 2] == pytest.approx(position[-1, 3])  # same direction
-    assert gen.status()['clamp_counts']['joint_limit'] >= 1
-    assert 'joint limit' in gen.status()['last_clamp']
+    assert gen.status().clamp_counts['joint_limit'] >= 1
+    assert 'joint limit' in gen.status().last_clamp
 
 
 def test_cable_speed_and_travel_limits_shorten_the_steps():
@@ -99,8 +99,8 @@ def test_cable_speed_and_travel_limits_shorten_the_steps():
     assert steps.max() <= 0.01 * 0.01 + 1e-9  # cable speed <= 10 mm/s at every period
     assert lengths.min() >= -0.004 - 1e-9 and lengths.max() <= 0.004 + 1e-9
     status = gen.status()
-    assert status['clamp_counts']['cable_speed'] > 0
-    assert status['clamp_counts']['cable_travel'] > 0
+    assert status.clamp_counts['cable_speed'] > 0
+    assert status.clamp_counts['cable_travel'] > 0
     assert np.all(counts >= gen.min_counts) and np.all(counts <= gen.max_counts)
 
 
@@ -112,7 +112,7 @@ def test_feed_travel_and_speed_are_clamped():
     assert np.max(np.diff(feed)) <= 0.02 * 0.01 + 1e-12
     assert feed[-1] == pytest.approx(0.01)
     assert counts[-1, -1] == pytest.approx(10000)
-    assert gen.status()['clamp_counts']['feed_travel'] == 1
+    assert gen.status().clamp_counts['feed_travel'] == 1
 
 
 def test_no_command_for_the_timeout_holds():
@@ -214,7 +214,7 @@ def test_joint_setpoints_stay_within_limits_and_never_pass_the_commands(commands
         clamped.append(target)
     hull = np.array([np.zeros(12)] + clamped)
     assert np.all(poses >= hull.min(axis=0) - 1e-9) and np.all(poses <= hull.max(axis=0) + 1e-9)
-    counts = gen.status()['clamp_counts']
+    counts = gen.status().clamp_counts
     beyond = sum(np.any(bending(p[0::2], p[1::2]) > LIMIT + 1e-6) for p, _, _ in commands)
     assert counts['joint_limit'] == beyond  # every clamp onto the cone counted
 
@@ -249,7 +249,7 @@ def test_feed_setpoints_stay_in_travel_never_pass_and_never_go_backwards(case):
     assert feeds.max() <= max([0.0] + targets) + 1e-12
     if monotone and targets[0] >= 0.0:
         assert np.all(np.diff(feeds) >= 0.0), 'feed went backwards on forward commands'
-    counts = gen.status()['clamp_counts']
+    counts = gen.status().clamp_counts
     assert counts['feed_travel'] == sum(not low <= p <= high for p, _, _ in commands)
     fast = sum(abs(v) > CONFIG.max_feed_speed and low <= p <= high for p, v, _ in commands)
     assert counts['command_velocity'] == fast
@@ -272,7 +272,7 @@ def test_absurd_feed_velocities_neither_overshoot_nor_strand_the_feed():
     gen.command_feed(0.05, 1000.0, now=0.0)
     _, _, _, feed, _ = run(gen, 0.0, 6.0)
     assert feed.max() <= 0.05 + 1e-12 and feed[-1] == pytest.approx(0.05)
-    assert gen.status()['clamp_counts']['command_velocity'] == 1
+    assert gen.status().clamp_counts['command_velocity'] == 1
     gen.command_feed(0.0, -100.0, now=6.0)
     _, _, _, feed, _ = run(gen, 6.0, 7.0)
     assert feed.min() >= 0.0 and feed[-1] == pytest.approx(0.0)  # back within 1 s
@@ -288,8 +288,8 @@ def test_absurd_joint_velocities_neither_overshoot_nor_stick(speed):
     _, position, _, _, _ = run(gen, 0.0, 2.0)
     assert position[:, 0].max() <= 0.1 + 1e-12
     assert position[-1, 0] == pytest.approx(0.1)
-    assert gen.status()['clamp_counts']['command_velocity'] == 1
-    assert 'command velocity' in gen.status()['last_warning']
+    assert gen.status().clamp_counts['command_velocity'] == 1
+    assert 'command velocity' in gen.status().last_warning
 
 
 def test_commands_on_the_limit_up_to_rounding_are_counted_but_not_warnings():
@@ -301,9 +301,9 @@ def test_commands_on_the_limit_up_to_rounding_are_counted_but_not_warnings():
         gen.command_joints(command, np.zeros(12), now=0.2 * k)
         run(gen, 0.2 * k, 0.2 * (k + 1))
     status = gen.status()
-    assert status['clamp_counts']['joint_limit'] == 0
-    assert status['clamp_counts']['on_limit'] > 0
-    assert not status['clamped_recently'] or 'cable speed' in status['last_warning']
+    assert status.clamp_counts['joint_limit'] == 0
+    assert status.clamp_counts['on_limit'] > 0
+    assert not status.clamped_recently or 'cable speed' in status.last_warning
 
 
 def test_a_start_from_measured_lengths_that_fit_no_pose_ramps_within_the_cable_limit():

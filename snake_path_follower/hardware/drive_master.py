@@ -701,19 +701,27 @@ class DriveMaster:
         with self._lock:
             health = self._health
             samples = copy_samples(health, now, self.config)
-            copied: Dict[str, Any] = {
-                'nodes': [NodeStatus(**vars(node)) for node in health.nodes],
-                'drive_state': [cia402.state_of(d.statusword) for d in health.drives],
-                'goal': self._goal, 'motion_allowed': self._motion_was_allowed,
-                'hold_reason': self._hold_reason, 'sync_running': self._sync_running,
-                'late_cycles': health.late_cycles,
-                'largest_receive_delay': health.largest_receive_delay,
-                'largest_frame_gap': health.largest_frame_gap,
-                'settle_fault': self._settle_fault}
+            nodes = [NodeStatus(**vars(node)) for node in health.nodes]
+            drive_state = [cia402.state_of(d.statusword) for d in health.drives]
+            goal, motion_allowed = self._goal, self._motion_was_allowed
+            hold_reason, sync_running = self._hold_reason, self._sync_running
+            late_cycles, settle_fault = health.late_cycles, self._settle_fault
+            receive_delay, frame_gap = health.largest_receive_delay, health.largest_frame_gap
             encoder_scaling = self._encoder_scaling
-        return Snapshot(time=now, setpoints=self.generator.status(now), **copied,
-                        **measure(samples, encoder_scaling, self.generator.feed_scaling),
-                        **self._sends.counts())
+        measured = measure(samples, encoder_scaling, self.generator.feed_scaling)
+        sends = self._sends.counts()
+        return Snapshot(
+            time=now, nodes=nodes, drive_state=drive_state, goal=goal,
+            motion_allowed=motion_allowed, hold_reason=hold_reason,
+            joint_positions=measured.joint_positions,
+            joint_velocities=measured.joint_velocities, feed=measured.feed,
+            feed_velocity=measured.feed_velocity, sample_time=measured.sample_time,
+            sync_running=sync_running, send_errors=sends.send_errors,
+            last_send_error=sends.last_send_error, late_cycles=late_cycles,
+            setpoints=self.generator.status(now), bus_faults=sends.bus_faults,
+            sync_errors=sends.sync_errors, rpdo_errors=sends.rpdo_errors,
+            largest_receive_delay=receive_delay, largest_frame_gap=frame_gap,
+            settle_fault=settle_fault)
 
     @property
     def late_cycles(self) -> int:

@@ -32,11 +32,24 @@ limit, a cable at its travel end), and errors faster than its time constant (1/g
 """
 
 import bisect
-from typing import Any, Dict, List, Optional
+from dataclasses import dataclass
+from typing import List, Optional
 
 import numpy as np
 
 from snake_path_follower.core.kinematics import bending_of
+
+
+@dataclass(frozen=True)
+class LoopStatus:
+    """The closed loop's state for diagnostics (`JointLoop.status`)."""
+
+    correction: np.ndarray  # rad, per joint channel
+    max_correction: float  # rad, the largest correction now
+    at_bound: int  # channels whose correction is at closed_loop_max_correction
+    max_error: float  # rad, the largest tracking error of the last update (NaN: none yet)
+    updates: int
+    limited: int  # control steps in which the joint limit scaled a correction back
 
 
 class JointLoop:
@@ -172,15 +185,14 @@ class JointLoop:
         self.correction = np.clip(np.asarray(correction, dtype=float), -self.max_correction,
                                   self.max_correction)
 
-    def status(self) -> Dict[str, Any]:
+    def status(self) -> LoopStatus:
         """Snapshot for diagnostics."""
         error = self.last_error[np.isfinite(self.last_error)]
-        return {
-            'correction': self.correction.copy(),
-            'max_correction': float(np.max(np.abs(self.correction))),
-            'at_bound': int(np.count_nonzero(
+        return LoopStatus(
+            correction=self.correction.copy(),
+            max_correction=float(np.max(np.abs(self.correction))),
+            at_bound=int(np.count_nonzero(
                 np.abs(self.correction) >= self.max_correction - 1e-12)),
-            'max_error': float(np.max(np.abs(error))) if error.size else float('nan'),
-            'updates': self.updates,
-            'limited': self.limited,
-        }
+            max_error=float(np.max(np.abs(error))) if error.size else float('nan'),
+            updates=self.updates,
+            limited=self.limited)

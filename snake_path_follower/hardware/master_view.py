@@ -8,13 +8,14 @@ raw encoder and feed counts out of the node statuses (the master calls it under 
 """
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, Optional
+from typing import Optional
 
 import numpy as np
 
 from snake_path_follower.hardware.bus_config import BusConfig
 from snake_path_follower.hardware.cable_model import EncoderScaling, FeedScaling
 from snake_path_follower.hardware.node_health import NodeHealth, sample_interval
+from snake_path_follower.hardware.setpoints import SetpointStatus
 
 
 @dataclass
@@ -36,7 +37,7 @@ class Snapshot:
     send_errors: int
     last_send_error: str
     late_cycles: int
-    setpoints: dict = field(default_factory=dict)
+    setpoints: Optional[SetpointStatus] = None  # None only before a generator reports
     bus_faults: list = field(default_factory=list)  # 'SYNC send failing: ...', ...
     sync_errors: int = 0
     rpdo_errors: int = 0
@@ -81,14 +82,25 @@ def copy_samples(health: NodeHealth, now: float, config: BusConfig) -> Samples:
                    max(times) if times else None)
 
 
-def measure(samples: Samples, encoders: EncoderScaling, feed: FeedScaling) -> Dict[str, Any]:
+@dataclass(frozen=True)
+class Measurement:
+    """The measurement's part of a Snapshot, in SI units."""
+
+    joint_positions: np.ndarray  # rad, planner order, NaN when unknown
+    joint_velocities: np.ndarray  # rad/s
+    feed: float  # m, NaN when unknown
+    feed_velocity: float  # m/s
+    sample_time: Optional[float]  # monotonic time of the newest encoder sample
+
+
+def measure(samples: Samples, encoders: EncoderScaling, feed: FeedScaling) -> Measurement:
     """Return the Snapshot fields of the measurement: joints (rad, rad/s) and feed (m, m/s)."""
     counts, previous = samples.feed_counts, samples.feed_previous
     feed_velocity = 0.0
     if counts is not None and previous is not None and samples.feed_interval:
         feed_velocity = float(feed.to_velocity(counts - previous, samples.feed_interval))
-    return {'joint_positions': encoders.to_angles(samples.raw),
-            'joint_velocities': encoders.to_rates(samples.raw - samples.previous,
-                                                  samples.intervals),
-            'feed': float(feed.to_position(counts)) if counts is not None else float('nan'),
-            'feed_velocity': feed_velocity, 'sample_time': samples.sample_time}
+    return Measurement(
+        joint_positions=encoders.to_angles(samples.raw),
+        joint_velocities=encoders.to_rates(samples.raw - samples.previous, samples.intervals),
+        feed=float(feed.to_position(counts)) if counts is not None else float('nan'),
+        feed_velocity=feed_velocity, sample_time=samples.sample_time)

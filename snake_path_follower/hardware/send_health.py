@@ -9,10 +9,11 @@ here. Its lock is a leaf of the master's lock order: held only inside these meth
 while calling out (logging and sending happen outside it).
 """
 
+from dataclasses import dataclass
 import logging
 import threading
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, List, Optional, Sequence, Tuple
 
 import can
 import canopen
@@ -20,6 +21,17 @@ import canopen
 from snake_path_follower.hardware.event_log import EventLog
 
 FAILING_CYCLES = 2  # control periods of failing SYNC/RPDO sends that make a bus fault
+
+
+@dataclass(frozen=True)
+class SendCounts:
+    """The sends' part of a Snapshot: error counts, the last error, bus faults."""
+
+    send_errors: int
+    last_send_error: str
+    sync_errors: int
+    rpdo_errors: int
+    bus_faults: List[str]
 
 
 class SendHealth:
@@ -129,9 +141,8 @@ class SendHealth:
         with self._lock:
             return list(self._faults)
 
-    def counts(self) -> Dict[str, Any]:
+    def counts(self) -> SendCounts:
         """Return the Snapshot fields of the sends: error counts, last error, bus faults."""
         with self._lock:
-            return {'send_errors': self._send_errors, 'last_send_error': self._last_send_error,
-                    'sync_errors': self._sync_errors, 'rpdo_errors': self._rpdo_errors,
-                    'bus_faults': list(self._faults)}
+            return SendCounts(self._send_errors, self._last_send_error, self._sync_errors,
+                              self._rpdo_errors, list(self._faults))

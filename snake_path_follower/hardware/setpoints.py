@@ -54,6 +54,7 @@ motion all read and write one setpoint state under one lock; kept together, ever
 touches it is in one place.
 """
 
+from dataclasses import dataclass
 import math
 import threading
 import time
@@ -63,7 +64,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from snake_path_follower.core.kinematics import bending_of, clamp_to_cone
-from snake_path_follower.hardware.joint_loop import JointLoop
+from snake_path_follower.hardware.joint_loop import JointLoop, LoopStatus
 
 CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'feed_speed',
                'command_velocity', 'on_limit')
@@ -72,6 +73,22 @@ CLAMP_KINDS = ('joint_limit', 'cable_travel', 'cable_speed', 'feed_travel', 'fee
 WARNING_CLAMPS = tuple(kind for kind in CLAMP_KINDS if kind != 'on_limit')
 # A command this far beyond the cone limit (rad) is on the limit, rounded.
 LIMIT_ROUNDING = 1e-6
+
+
+@dataclass(frozen=True)
+class SetpointStatus:
+    """The generator's state for diagnostics (`SetpointGenerator.status`)."""
+
+    position: np.ndarray  # rad, the joint setpoint now
+    feed: float  # m, the feed setpoint now
+    clamp_counts: Dict[str, int]  # clamps so far, by kind ('joint_limit', 'cable_speed', ...)
+    last_clamp: str
+    clamped_recently: bool  # a clamp worth a warning within the last second
+    last_warning: str
+    joint_command_age: Optional[float]  # s since the last joint command (None: none yet)
+    feed_command_age: Optional[float]
+    command_period: float  # s between joint commands, as they arrive
+    closed_loop: Optional[LoopStatus]  # None: open loop
 
 
 class CommandError(ValueError):
@@ -596,22 +613,21 @@ class SetpointGenerator:
             self._joints.segment = None
         return self._zero.copy()
 
-    def status(self, now: Optional[float] = None) -> Dict[str, Any]:
+    def status(self, now: Optional[float] = None) -> SetpointStatus:
         """Snapshot for diagnostics: setpoint, clamps, command timeout."""
         now = time.monotonic() if now is None else now
         with self._lock:
-            return {
-                'position': self.position.copy(),
-                'feed': self.feed,
-                'clamp_counts': dict(self.clamp_counts),
-                'last_clamp': self.last_clamp,
-                'clamped_recently': (self.last_warning_time is not None
-                                     and now - self.last_warning_time < 1.0),
-                'last_warning': self.last_warning,
-                'joint_command_age': (None if self._joints.last_arrival is None
-                                      else now - self._joints.last_arrival),
-                'feed_command_age': (None if self._feed.last_arrival is None
-                                     else now - self._feed.last_arrival),
-                'command_period': self._joints.period,
-                'closed_loop': None if self.loop is None else self.loop.status(),
-            }
+            return SetpointStatus(
+                position=self.position.copy(),
+                feed=self.feed,
+                clamp_counts=dict(self.clamp_counts),
+                last_clamp=self.last_clamp,
+                clamped_recently=(self.last_warning_time is not None
+                                  and now - self.last_warning_time < 1.0),
+                last_warning=self.last_warning,
+                joint_command_age=(None if self._joints.last_arrival is None
+                                   else now - self._joints.last_arrival),
+                feed_command_age=(None if self._feed.last_arrival is None
+                                  else now - self._feed.last_arrival),
+                command_period=self._joints.period,
+                closed_loop=None if self.loop is None else self.loop.status())

@@ -501,7 +501,7 @@ class HardwareBridge(LifecycleNode):
         elif unhealthy or snapshot.bus_faults or snapshot.settle_fault:
             level = DiagnosticStatus.ERROR
         elif not snapshot.motion_allowed or snapshot.hold_reason not in ('', IDLE) or \
-                setpoints['clamped_recently']:
+                setpoints.clamped_recently:
             level = DiagnosticStatus.WARN
         else:
             level = DiagnosticStatus.OK  # following commands, or idle without any
@@ -509,13 +509,13 @@ class HardwareBridge(LifecycleNode):
                    if lifecycle != ACTIVE else snapshot.hold_reason or 'following commands')
         if unhealthy and lifecycle == INACTIVE:
             message += '; ' + ', '.join(f'{n.name} {n.health}' for n in unhealthy[:4])
-        if setpoints['clamped_recently']:
-            message += f'; clamped: {setpoints["last_warning"]}'
-        loop = setpoints['closed_loop']
-        if loop is not None and loop['at_bound']:
+        if setpoints.clamped_recently:
+            message += f'; clamped: {setpoints.last_warning}'
+        loop = setpoints.closed_loop
+        if loop is not None and loop.at_bound:
             # The loop cannot remove the error of these channels: say so, never silently.
             level = max(level, DiagnosticStatus.WARN)
-            message += (f'; closed loop: {loop["at_bound"]} correction(s) at the bound '
+            message += (f'; closed loop: {loop.at_bound} correction(s) at the bound '
                         f'{self.config.closed_loop_max_correction:g} rad')
         values = {
             'lifecycle_state': lifecycle,
@@ -535,18 +535,18 @@ class HardwareBridge(LifecycleNode):
             'rejected_commands': str(rejected),
             'ignored_commands': str(ignored),  # came while not active
             'last_rejection': last_rejection,
-            'last_clamp': setpoints['last_clamp'],
-            'command_period': f'{setpoints["command_period"]:.4f}',
+            'last_clamp': setpoints.last_clamp,
+            'command_period': f'{setpoints.command_period:.4f}',
         }
-        for kind, count in setpoints['clamp_counts'].items():
+        for kind, count in setpoints.clamp_counts.items():
             values[f'clamped_{kind}'] = str(count)
         values['closed_loop'] = str(loop is not None).lower()
         if loop is not None:
-            values['closed_loop_max_correction_rad'] = f'{loop["max_correction"]:.5f}'
-            values['closed_loop_max_error_rad'] = f'{loop["max_error"]:.5f}'
-            values['closed_loop_corrections_at_bound'] = str(loop['at_bound'])
-            values['closed_loop_limited_by_joint_limit'] = str(loop['limited'])
-            values['closed_loop_updates'] = str(loop['updates'])
+            values['closed_loop_max_correction_rad'] = f'{loop.max_correction:.5f}'
+            values['closed_loop_max_error_rad'] = f'{loop.max_error:.5f}'
+            values['closed_loop_corrections_at_bound'] = str(loop.at_bound)
+            values['closed_loop_limited_by_joint_limit'] = str(loop.limited)
+            values['closed_loop_updates'] = str(loop.updates)
         return _status(f'{NODE_NAME}: bridge', level, message, 'hardware_bridge', values)
 
     def _node_status(self, node, state):
