@@ -222,8 +222,10 @@ def render(results):
                          compute.get('p95_ms'), compute.get('source')])
             states = ros.get('joint_states', {})
             rows.append(['joint_states period', states.get('mean_ms'), states.get('p99_ms'),
-                         f"p99 jitter {_cell(states.get('p99_jitter_ms'))} ms over "
-                         f"{_cell(states.get('duration_s'))} s, {states.get('samples')} msgs"])
+                         f"p99 jitter {_cell(states.get('p99_jitter_ms'))} ms on arrival, "
+                         f"{_cell(states.get('stamp_p99_jitter_ms'))} ms on the bridge's "
+                         f"stamps, over {_cell(states.get('duration_s'))} s, "
+                         f"{states.get('samples')} msgs"])
             can = ros.get('can', {})
             rows.append(['CAN frames per control cycle', can.get('frames_per_cycle'), None,
                          f"bus load {_cell(can.get('bus_load_percent'))} % at 1 Mbit/s "
