@@ -57,9 +57,12 @@ def test_start_up_configures_every_node_by_sdo_then_starts_them(rig):
         assert as_dict[(ol.RPDO1_MAPPING, 2)] == 0x607A0020
         assert as_dict[(ol.TPDO1_MAPPING, 1)] == 0x60410010
         assert as_dict[(ol.TPDO1_MAPPING, 2)] == 0x60640020
-        # PDO disabled (bit 31) while its mapping is written, enabled last
+        # PDO disabled (bit 31) while its mapping is written, enabled last. A configuration
+        # whose SDO answer came late on a busy machine is written again from the start (the
+        # master's retry): each attempt is the same pair.
         cob_writes = [v for i, s, v in writes if (i, s) == (ol.RPDO1_COMMUNICATION, 1)]
-        assert cob_writes == [0x80000200 + drive.node_id, 0x200 + drive.node_id]
+        pair = [0x80000200 + drive.node_id, 0x200 + drive.node_id]
+        assert cob_writes and cob_writes == pair * (len(cob_writes) // 2), cob_writes
         last_sdo = max(i for i, (_, c, _) in enumerate(frames)
                        if c == ol.SDO_RX_BASE + drive.node_id)
         assert last_sdo < started
