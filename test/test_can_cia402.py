@@ -73,7 +73,8 @@ def test_drive_command_enables_only_on_target_and_resets_faults_only_when_armed(
 def test_a_drive_whose_position_is_unknown_is_never_enabled():
     # Seen after a bridge restart: the feed drive's first TPDO not yet in, its target a
     # guess (0), and ENABLE OPERATION sent with it: the drive ran home.
-    for state in (ol.SWITCHED_ON, ol.READY_TO_SWITCH_ON, ol.SWITCH_ON_DISABLED):
+    for state in (ol.OPERATION_ENABLED, ol.SWITCHED_ON, ol.READY_TO_SWITCH_ON,
+                  ol.SWITCH_ON_DISABLED):
         controlword, _ = cia402.drive_command(state, ol.GOAL_ENABLED, False, 0, None, None, None,
                                               196.0)
         assert controlword != ol.CW_ENABLE_OPERATION, state

@@ -106,9 +106,10 @@ def drive_command(state: str, goal: str, fault_reset_armed: bool, previous_contr
     else:
         target = int(previous_target + max(-ramp_step, min(ramp_step,
                                                            position - previous_target)))
-    if state != ol.OPERATION_ENABLED and controlword == ol.CW_ENABLE_OPERATION \
-            and (position is None or target != position):
-        # Enable once the target is where the drive is; never while its position is unknown
-        # (its target would be a guess: 0 sent a restarted bridge's feed drive home).
+    if controlword == ol.CW_ENABLE_OPERATION and (
+            position is None or (state != ol.OPERATION_ENABLED and target != position)):
+        # Enable once the target is where the drive is. Never while its position is unknown,
+        # not even a drive another master left enabled (0x07 disables operation): its target
+        # would be a guess, and 0 sent a restarted bridge's feed drive home.
         controlword = ol.CW_SWITCH_ON
     return controlword, target
