@@ -79,6 +79,20 @@ class FlakyBus(VirtualBus):
         super().send(msg, timeout)
 
 
+class DeafBus(VirtualBus):
+    """A virtual bus that does not hear the COB-IDs in `deaf_to` (a frame the master missed)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.deaf_to = set()
+
+    def _recv_internal(self, timeout):
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None and msg.arbitration_id in self.deaf_to:
+            return None, filtered
+        return msg, filtered
+
+
 class SimClock:
     """Simulated monotonic time, advanced only by the test (thread-safe reads)."""
 

@@ -122,7 +122,7 @@ def test_a_lost_node_is_an_error_enable_says_what_blocks_and_every_event_is_logg
                   'cable_3_0 (node 7) stale: heartbeat lost: holding every drive',
                   'cable_3_0 (node 7) back', 'feed (node 19) fault',
                   'quick stop: every drive stops', 'disable: every drive',
-                  'shutdown: every drive sent SHUTDOWN'):
+                  'shutdown: SHUTDOWN (power stage off) sent to every drive (19)'):
         assert event in output, f'{event!r} not logged:\n{output}'
     assert output.count('\n') < 150, f'too many log lines for a few events:\n{output}'
 

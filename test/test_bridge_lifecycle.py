@@ -124,7 +124,8 @@ def test_transitions_in_both_orders_and_nothing_moves_while_inactive(ros, manage
     managed.robot_after_now(lambda v: v['enabled_drives'] == '19', 'every drive enabled')
     managed.go('deactivate', 'inactive')
     managed.drives_disabled()
-    assert 'deactivate: every drive sent SHUTDOWN' in managed.bridge.output()
+    assert 'deactivate: SHUTDOWN (power stage off) sent to every drive (19)' in \
+        managed.bridge.output()
     managed.go('activate', 'active')
     managed.wait_status(lambda v: v['motion_allowed'] == 'true', 'drives enabled again')
     managed.go('deactivate', 'inactive')
@@ -161,8 +162,13 @@ def test_shutdown_from_every_state_leaves_the_drives_disabled(ros, managed, path
     managed.drives_disabled()
     output = managed.bridge.output()
     assert f'shutdown: from {was}' in output, output
-    # the bus was open: every drive was sent SHUTDOWN; unconfigured, it was closed
-    assert ('shutdown: every drive sent SHUTDOWN' in output) == (was != 'unconfigured'), output
+    # Active, every drive was sent SHUTDOWN at its target. Inactive, none had reported a
+    # position by PDO (no SYNC yet): none was sent a guessed target. Unconfigured, no bus.
+    said = {'unconfigured': None, 'inactive': '0 of 19 drives', 'active': 'every drive (19)'}[was]
+    assert ('shutdown: SHUTDOWN (power stage off) sent to' in output) == (said is not None), \
+        output
+    assert said is None or f'shutdown: SHUTDOWN (power stage off) sent to {said}' in output, \
+        output
     assert managed.bridge.stop() == 0, managed.bridge.output()
 
 

@@ -47,11 +47,11 @@ def test_drive_command_follows_commands_and_holds_otherwise():
                                 ol.CW_SHUTDOWN, 10, -500, None, 5.0) == (ol.CW_SHUTDOWN, 5)
     assert cia402.drive_command(ol.SWITCH_ON_DISABLED, ol.GOAL_DISABLED, False,
                                 ol.CW_SHUTDOWN, 10, 12, None, 5.0) == (ol.CW_SHUTDOWN, 12)
-    # first sight: the target is the position; nothing known: 0
+    # first sight: the target is the position; nothing known: nothing sent
     assert cia402.drive_command(ol.SWITCH_ON_DISABLED, ol.GOAL_DISABLED, False, 0, None, 42,
                                 None, 5.0) == (ol.CW_SHUTDOWN, 42)
     assert cia402.drive_command(ol.UNKNOWN, ol.GOAL_DISABLED, False, 0, None, None, None,
-                                5.0) == (ol.CW_SHUTDOWN, 0)
+                                5.0) is None
 
 
 def test_drive_command_enables_only_on_target_and_resets_faults_only_when_armed():
@@ -70,14 +70,17 @@ def test_drive_command_enables_only_on_target_and_resets_faults_only_when_armed(
     assert cia402.is_fault(ol.FAULT_REACTION_ACTIVE) and not cia402.is_fault(ol.SWITCHED_ON)
 
 
-def test_a_drive_whose_position_is_unknown_is_never_enabled():
+def test_a_drive_whose_position_is_unknown_is_sent_nothing():
     # Seen after a bridge restart: the feed drive's first TPDO not yet in, its target a
-    # guess (0), and ENABLE OPERATION sent with it: the drive ran home.
-    for state in (ol.OPERATION_ENABLED, ol.SWITCHED_ON, ol.READY_TO_SWITCH_ON,
-                  ol.SWITCH_ON_DISABLED):
-        controlword, _ = cia402.drive_command(state, ol.GOAL_ENABLED, False, 0, None, None, None,
-                                              196.0)
-        assert controlword != ol.CW_ENABLE_OPERATION, state
-    controlword, target = cia402.drive_command(ol.SWITCHED_ON, ol.GOAL_ENABLED, False, 0, None,
-                                               48800, None, 196.0)
-    assert (controlword, target) == (ol.CW_ENABLE_OPERATION, 48800)
+    # guess (0), sent with SHUTDOWN and then held as "the last target" with ENABLE
+    # OPERATION to a drive the dead master had left enabled: the drive ran home.
+    for state in (ol.UNKNOWN, ol.OPERATION_ENABLED, ol.SWITCHED_ON, ol.READY_TO_SWITCH_ON,
+                  ol.SWITCH_ON_DISABLED, ol.FAULT):
+        for goal in (ol.GOAL_ENABLED, ol.GOAL_DISABLED, ol.GOAL_QUICK_STOP):
+            for previous_target in (None, 0, 48800):
+                assert cia402.drive_command(state, goal, True, 0, previous_target, None, None,
+                                            196.0) is None, (state, goal, previous_target)
+    # Its first TPDO in: the first target is where it is, whatever state it was left in.
+    for state in (ol.OPERATION_ENABLED, ol.SWITCHED_ON):
+        assert cia402.drive_command(state, ol.GOAL_ENABLED, False, 0, None, 48800, None,
+                                    196.0) == (ol.CW_ENABLE_OPERATION, 48800)

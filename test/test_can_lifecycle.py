@@ -10,7 +10,7 @@ the test sends the SYNCs) except where the master's own SYNC is the subject.
 import logging
 
 from can.interfaces.virtual import VirtualBus
-from can_rig import Rig, SteppedRig
+from can_rig import DeafBus, Rig, SteppedRig
 import numpy as np
 import pytest
 from ros_support import wait_for
@@ -133,10 +133,16 @@ def test_stop_sends_shutdown_to_every_drive_from_inactive_and_active(stepped, ca
     with caplog.at_level(logging.INFO, logger='snake_path_follower.hardware.drive_master'):
         rig.master.stop()
     assert not rig.master.configured
+    if not active:
+        # No SYNC yet, so no drive has said by PDO where it is: none is sent a guessed target
+        # (each is NMT pre-operational since configure, where no PDO acts anyway).
+        assert 'shutdown: SHUTDOWN (power stage off) sent to 0 of 19 drives' in caplog.text
+        assert _rpdos(rig, since=since) == []
+        return
     shutdown = wait_for(lambda: (lambda f: f if len(f) == len(rig.config.drives) else None)(
         _rpdos(rig, since=since)), 5.0, what='one SHUTDOWN RPDO per drive')
     assert {cw for _, cw, _ in shutdown} == {ol.CW_SHUTDOWN}
-    assert 'shutdown: every drive sent SHUTDOWN' in caplog.text
+    assert 'shutdown: SHUTDOWN (power stage off) sent to every drive (19)' in caplog.text
     if active:
         rig.sync(answered=False)
         wait_for(lambda: all(rig.mock.drive_state(d.node_id) == ol.READY_TO_SWITCH_ON
@@ -178,3 +184,42 @@ def test_a_new_master_moves_nothing_a_dead_master_left_enabled_until_it_commands
     for node_id, _, sent in _rpdos(rig, since=since):
         index = [d.node_id for d in rig.config.drives].index(node_id)
         assert abs(sent - stood[index]) < 1.0, (node_id, sent, stood[index])
+
+
+@pytest.mark.parametrize('unheard_syncs', [1, 10])
+def test_a_new_master_sends_a_drive_nothing_until_it_has_heard_where_it_is(
+        stepped, unheard_syncs):
+    # Seen after a bridge restart: the feed drive's first TPDO was not yet in the new master's
+    # view. It sent that drive SHUTDOWN with a guessed target of 0, held that 0 as "the last
+    # target" once the TPDO said the drive was still enabled (the dead master left it so), and
+    # enabled it: the drive ran home. Here the new master misses the first TPDOs of a drive.
+    rig = stepped
+    rig.master.start()
+    rig.enable()
+    for k in range(20):
+        if k % 5 == 0:
+            rig.generator.command_feed(0.1, 0.05, now=rig.sim())
+        rig.sync()
+    rig.bus.shutdown()  # the master's process is gone: not one more frame from it
+    rig.master._stop.set()
+    stood = rig.mock.positions.copy()
+    assert np.abs(stood).min() > 100, stood  # a target of 0 would move every drive
+    drive = rig.config.drives[0]
+    since = len(rig.recorder.every())
+    rig.bus = DeafBus(channel=rig.channel)
+    rig.bus.deaf_to.add(drive.tpdo_cob_id)
+    rig.generator = SetpointGenerator(rig.config)
+    rig.master = DriveMaster(rig.config, rig.generator, bus=rig.bus, clock=rig.sim,
+                             sync_producer=False)
+    rig.master.start()
+    rig.master.enable(True)
+    rig.sync(unheard_syncs)
+    assert [f for f in _rpdos(rig, since=since) if f[0] == drive.node_id] == []
+    assert {f[0] for f in _rpdos(rig, since=since)} == \
+        {d.node_id for d in rig.config.drives[1:]}  # the others are commanded as usual
+    rig.bus.deaf_to.clear()
+    rig.sync_until(rig.enabled, 20, 'all drives enabled')
+    rig.sync(5)
+    assert np.abs(rig.mock.positions - stood).max() < 1.0, rig.mock.positions - stood
+    sent = [target for node_id, _, target in _rpdos(rig, since=since) if node_id == drive.node_id]
+    assert sent and all(abs(t - stood[0]) < 1.0 for t in sent), (sent[:5], stood[0])

@@ -32,7 +32,7 @@ import pytest
 from ros_support import installed_config, LATCHED_PATH, NodeProcess, private_bus, wait_for
 from sensor_msgs.msg import JointState
 from snake_path_follower.hardware.bus_config import BusConfig
-from snake_path_follower.hardware.object_layout import DRIVE_TPDO
+from snake_path_follower.hardware.object_layout import DRIVE_RPDO, DRIVE_TPDO
 from snake_path_follower.nodes.conversions import interleave
 from snake_path_follower.nodes.robot_parameters import LATCHED_DESCRIPTION
 from snake_path_follower.planning.planner_session import PlannerConfig, PlannerSession
@@ -222,12 +222,19 @@ def feed_on_the_wire(trace, description):
             if msg.arbitration_id == cob_id and len(msg.data) == DRIVE_TPDO.size]
 
 
-# Known open defect (#12), kept visible: in about 1 of 4 runs the restarted bridge's master
-# enables the feed drive before its first TPDO is in its view, with a guessed target, and the
-# drive runs towards feed 0 (CAN trace: 213#0F00 00000000). The planner stays paused (the pose
-# disagrees): nothing unsafe is commanded by it, but the drive moves.
-@pytest.mark.xfail(reason='restarted bridge sends the feed drive a guessed target in about 1 of '
-                          '4 runs (open defect #12, see the closing note)', strict=False)
+def feed_drive_frames(trace, description):
+    """Return the feed drive's (reported position, commanded target) counts in a CAN trace."""
+    reported = description.tpdo_cob_base + description.feed_node_id
+    commanded = description.rpdo_cob_base + description.feed_node_id
+    positions, targets = [], []
+    for msg in can.LogReader(trace):
+        if msg.arbitration_id == reported and len(msg.data) == DRIVE_TPDO.size:
+            positions.append(DRIVE_TPDO.unpack(msg.data)[1])
+        elif msg.arbitration_id == commanded and len(msg.data) == DRIVE_RPDO.size:
+            targets.append(DRIVE_RPDO.unpack(msg.data)[1])
+    return positions, targets
+
+
 def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, tmp_path):
     rig = Rig(ros, tmp_path)
     trace = str(tmp_path / 'second_bridge.log')
@@ -268,8 +275,19 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         # a busy machine this test may discover the new bridge seconds after the planner
         # does, when the feed has long moved on (seen: first report heard 2.8 s after the
         # restart, at 0.238 m, while the trace shows the planner went on at 0.049 m).
-        wire = feed_on_the_wire(trace, from_params_files([rig.robot], 'hardware_bridge'))
+        description = from_params_files([rig.robot], 'hardware_bridge')
+        wire = feed_on_the_wire(trace, description)
         assert wire, 'no feed drive TPDO in the trace'
+        # The new bridge's first target for the feed drive is where the drive stood, and
+        # none steps beyond the feed's speed limit. (Seen before the fix: its master sent the
+        # feed drive a guessed target of 0, 213#0F00 00000000, before its first TPDO was in.)
+        positions, targets = feed_drive_frames(trace, description)
+        assert targets and abs(targets[0] - positions[0]) <= 1, (targets[:3], positions[:3])
+        config = BusConfig.from_description(description)
+        step = description.max_feed_speed * config.control_period
+        limit = float(config.feed_scaling().to_counts(step) - config.feed_scaling().to_counts(0))
+        largest = np.abs(np.diff(targets)).max()
+        assert largest <= abs(limit) + 1, (largest, limit)
         assert len([m for m in stamped_after(rig.feed, paused) if stamp(m) < restarted]) <= 1
         resumed = stamped_after(rig.feed, restarted)
         feed = [m.position[0] for m in resumed]

@@ -81,10 +81,13 @@ def next_controlword(state: str, goal: str, previous_controlword: int = 0) -> in
 
 def drive_command(state: str, goal: str, fault_reset_armed: bool, previous_controlword: int,
                   previous_target: Optional[int], position: Optional[int],
-                  commanded: Optional[float], ramp_step: float) -> Tuple[int, int]:
+                  commanded: Optional[float], ramp_step: float) -> Optional[Tuple[int, int]]:
     """
-    Return one drive's (controlword, target position) for this SYNC.
+    Return one drive's (controlword, target position) for this SYNC, None to send it nothing.
 
+    Nothing is sent to a drive whose position is unknown (no TPDO of this session yet): any
+    target would be a guess, and a drive another master left OPERATION ENABLED acts on it at
+    the next SYNC (a restarted bridge's guessed 0 once sent the feed drive home).
     `commanded` (counts) is the setpoint while motion is allowed, else None: then a drive in
     OPERATION ENABLED holds its last target, and any other drive's target follows its actual
     `position` in steps of at most `ramp_step` counts (a drive that moved far, or a target left
@@ -92,6 +95,8 @@ def drive_command(state: str, goal: str, fault_reset_armed: bool, previous_contr
     reset is armed (by an enable), else it is walked to the disabled goal. A drive is enabled
     only once its target is where it is (switch on until then).
     """
+    if position is None:
+        return None
     if is_fault(state) and not fault_reset_armed:
         goal = ol.GOAL_DISABLED
     controlword = next_controlword(state, goal, previous_controlword)
@@ -99,17 +104,12 @@ def drive_command(state: str, goal: str, fault_reset_armed: bool, previous_contr
         target = ol.clamp_int32(commanded)
     elif state == ol.OPERATION_ENABLED and previous_target is not None:
         target = previous_target  # hold the last target
-    elif position is None:
-        target = previous_target if previous_target is not None else 0
     elif previous_target is None:
-        target = position
+        target = position  # the first target of this session: where the drive is
     else:
         target = int(previous_target + max(-ramp_step, min(ramp_step,
                                                            position - previous_target)))
-    if controlword == ol.CW_ENABLE_OPERATION and (
-            position is None or (state != ol.OPERATION_ENABLED and target != position)):
-        # Enable once the target is where the drive is. Never while its position is unknown,
-        # not even a drive another master left enabled (0x07 disables operation): its target
-        # would be a guess, and 0 sent a restarted bridge's feed drive home.
-        controlword = ol.CW_SWITCH_ON
+    if controlword == ol.CW_ENABLE_OPERATION and state != ol.OPERATION_ENABLED \
+            and target != position:
+        controlword = ol.CW_SWITCH_ON  # enable once the target is where the drive is
     return controlword, target

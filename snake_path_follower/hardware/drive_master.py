@@ -282,9 +282,9 @@ class DriveMaster:
     def deactivate(self) -> None:
         """Hold every drive's target and disable it (SHUTDOWN); stop SYNC and control cycle."""
         if self.active:
-            self._halt()
-            self.log.info('deactivate: every drive sent SHUTDOWN (power stage off) at its held '
-                          'target; SYNC and the control cycle stopped')
+            sent = self._halt()
+            self.log.info('deactivate: SHUTDOWN (power stage off) sent to %s at its held '
+                          'target; SYNC and the control cycle stopped', self._drives_text(sent))
 
     def close(self) -> None:
         """Deactivate if active, then disconnect (and close the bus if the master opened it)."""
@@ -310,14 +310,23 @@ class DriveMaster:
     def stop(self) -> None:
         """Disable the drives (SHUTDOWN, also when inactive), stop SYNC and control, close."""
         if self.configured:
-            self._halt()
-            self.log.info('shutdown: every drive sent SHUTDOWN (power stage off); SYNC and '
-                          'the control cycle stopped')
+            sent = self._halt()
+            self.log.info('shutdown: SHUTDOWN (power stage off) sent to %s; SYNC and the '
+                          'control cycle stopped', self._drives_text(sent))
         self.close()
 
-    def _halt(self) -> None:
+    def _drives_text(self, sent: int) -> str:
+        total = len(self.config.drives)
+        if sent == total:
+            return f'every drive ({total})'
+        return (f'{sent} of {total} drives (the others never reported a position this '
+                'session: any target would be a guess)')
+
+    def _halt(self) -> int:
         """
         Stop the control thread and the SYNC, then send every drive SHUTDOWN at its target.
+
+        Return how many drives were sent SHUTDOWN (those with a known target or position).
 
         The RPDOs are synchronous: a drive acts on one at the next SYNC. As SYNC producer the
         master sends that one SYNC itself, after the periodic SYNC has stopped; otherwise the
@@ -344,8 +353,16 @@ class DriveMaster:
                 self._sync_task = None
             with self._lock:
                 self._sync_running = False
+                positions = [d.position for d in self._health.drives]
+            sent = 0
             for i, drive in enumerate(self.config.drives):
-                target = self._targets[i] if self._targets[i] is not None else 0
+                # The target it holds, else where it said it is. A drive never heard of by
+                # PDO this session is sent nothing: a target would be a guess. (Before
+                # activate it is NMT pre-operational since configure, where no PDO acts.)
+                target = self._targets[i] if self._targets[i] is not None else positions[i]
+                if target is None:
+                    continue
+                sent += 1
                 self._controlwords[i] = ol.CW_SHUTDOWN
                 try:
                     network.send_message(drive.rpdo_cob_id,
@@ -357,6 +374,7 @@ class DriveMaster:
         with self._lock:
             self._motion_was_allowed = False
             self._hold_reason = 'inactive: drives disabled, nothing sent'
+        return sent
 
     def _reset_session(self) -> None:
         """Forget what the last configure() .. close() learnt of the nodes (a fresh bus)."""
@@ -653,9 +671,12 @@ class DriveMaster:
             self._last_hold_reason = hold
         frames = []
         for i, drive in enumerate(self.config.drives):
-            controlword, target = cia402.drive_command(
+            command = cia402.drive_command(
                 states[i], goal, armed, self._controlwords[i], self._targets[i], positions[i],
                 None if counts is None else counts[i], self._ramp_step[i])
+            if command is None:
+                continue  # position unknown: no target to justify
+            controlword, target = command
             self._controlwords[i] = controlword
             self._targets[i] = target
             frames.append((drive.rpdo_cob_id, ol.DRIVE_RPDO.pack(controlword, target)))

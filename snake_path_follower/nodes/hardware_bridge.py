@@ -291,7 +291,7 @@ class HardwareBridge(LifecycleNode):
         def shutdown(was):
             if was == ACTIVE:
                 super(HardwareBridge, self).on_deactivate(state)
-            self.master.stop()  # logs 'shutdown: every drive sent SHUTDOWN' if configured
+            self.master.stop()  # logs 'shutdown: SHUTDOWN ... sent to ...' if configured
             return (f'from {was}: ' + ('drives disabled, CAN bus closed' if was != UNCONFIGURED
                                        else 'CAN bus closed, no drive was enabled'))
         return self._transition('shutdown', shutdown, FINALIZED)
