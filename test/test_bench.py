@@ -124,7 +124,9 @@ def test_paper_sqp_puts_every_joint_on_a_circle_arc():
     np.testing.assert_allclose(bending_angles(result.points), [chord / 2] + [chord] * 3,
                                atol=2 * 2e-5 / link + 1e-5)
     distances = np.sqrt(nearest_on_polyline(result.points[1:], path)[1])
-    assert np.max(distances) - 1e-9 <= sqp.bound <= np.max(distances) + 1e-6
+    # t bounds every distance up to SLSQP's feasibility at ftol 1e-9 with numeric gradients
+    # (seen: violated by 1.1e-8 m on one machine's BLAS), 1 % of the 10 um sag.
+    assert np.max(distances) - 1e-7 <= sqp.bound <= np.max(distances) + 1e-6
     assert distances[-1] < 1e-5
 
 

@@ -215,7 +215,7 @@ def _measure_nodes(duration_s, latency_trials):
     spinner = threading.Thread(target=executor.spin, daemon=True)
     lock = threading.Lock()
     commands = []          # arrival times of joint_commands
-    states = []            # (arrival, header stamp) of joint_states
+    states = []            # (arrival, header stamp, DDS reception s) of joint_states
     compute_ms = []        # planner diagnostics compute_time_ms while following
     own_latency = []       # (arrival, planner's own first_command_latency_ms)
 
@@ -224,10 +224,15 @@ def _measure_nodes(duration_s, latency_trials):
         with lock:
             commands.append(now)
 
-    def on_state(msg):
+    def on_state(msg, info):
+        # Two arrival times: when this process's Python executor ran the callback (its own
+        # scheduling on a 2-core machine shared with three busy nodes is in it), and when the
+        # subscriber's middleware received the sample (Fast DDS's reception timestamp, taken
+        # in its C++ receive thread): the timing any subscriber of the bridge is offered.
         now = time.perf_counter()
+        received = info.get('received_timestamp', 0) * 1e-9
         with lock:
-            states.append((now, stamp_seconds(msg.header.stamp)))
+            states.append((now, stamp_seconds(msg.header.stamp), received))
 
     def on_diagnostics(msg):
         for status in msg.status:
@@ -321,8 +326,10 @@ def _measure_nodes(duration_s, latency_trials):
         rclpy.shutdown(context=context)
     arrivals = np.array([r[0] for r in recorded])
     stamps = np.array([r[1] for r in recorded])
+    receptions = np.array([r[2] for r in recorded])
     periods = np.diff(arrivals) * 1e3
     stamp_periods = np.diff(stamps) * 1e3
+    reception_periods = np.diff(receptions) * 1e3 if np.all(receptions > 0) else np.array([])
     nominal_ms = JOINT_STATES_NOMINAL_S * 1e3
     latency_ms = 1e3 * np.array(latencies)
     return {
@@ -341,7 +348,7 @@ def _measure_nodes(duration_s, latency_trials):
             'source': f'planner diagnostics compute_time_ms, {len(compute)} steps',
         },
         'joint_states': _period_figures(periods, nominal_ms, duration_s, len(recorded),
-                                        stamp_periods),
+                                        stamp_periods, reception_periods),
         'cpu': {
             'bridge_idle_percent': idle['hardware_bridge'],
             'bridge_following_percent': following['hardware_bridge'],
@@ -396,14 +403,27 @@ def calibration_loop_s():
     return time.perf_counter() - started
 
 
-def _period_figures(periods, nominal_ms, duration_s, samples, stamp_periods):
-    """Mean / p99 period and p99 / max jitter (|period - nominal|), arrivals and stamps."""
+def _period_figures(periods, nominal_ms, duration_s, samples, stamp_periods,
+                    reception_periods=()):
+    """
+    Mean / p99 period and p99 / max jitter (|period - nominal|) of joint_states.
+
+    On three time lines: the subscriber's DDS reception (reception_*), the header stamps
+    (stamp_*) and the Python callback in this process (the unprefixed figures).
+    """
     if len(periods) == 0:
         return {'mean_ms': None, 'p99_ms': None, 'p99_jitter_ms': None, 'max_jitter_ms': None,
                 'duration_s': duration_s, 'samples': samples}
     jitter = np.abs(periods - nominal_ms)
     stamp_jitter = np.abs(stamp_periods - nominal_ms)
+    reception = {}
+    if len(reception_periods):
+        reception_jitter = np.abs(np.asarray(reception_periods) - nominal_ms)
+        reception = {'reception_mean_ms': float(np.mean(reception_periods)),
+                     'reception_p99_jitter_ms': float(np.percentile(reception_jitter, 99)),
+                     'reception_max_jitter_ms': float(np.max(reception_jitter))}
     return {
+        **reception,
         'mean_ms': float(np.mean(periods)),
         'p99_ms': float(np.percentile(periods, 99)),
         'p99_jitter_ms': float(np.percentile(jitter, 99)),
@@ -412,5 +432,6 @@ def _period_figures(periods, nominal_ms, duration_s, samples, stamp_periods):
         'stamp_p99_jitter_ms': float(np.percentile(stamp_jitter, 99)),
         'duration_s': duration_s,
         'samples': samples,
-        'source': 'arrival times in the benchmark process (stamp_*: header stamps)',
+        'source': 'Python callback arrival in the benchmark process (reception_*: the '
+                  "subscriber's DDS reception timestamps; stamp_*: header stamps)",
     }
