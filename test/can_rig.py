@@ -14,6 +14,7 @@ The recorder is a third Bus on the channel that keeps every frame with its arriv
 rig's clock), as a CAN analyser on can0 would.
 """
 
+import collections
 import itertools
 import threading
 import time
@@ -39,12 +40,18 @@ class Recorder(can.Listener):
         self._lock = threading.Lock()
         self.frames = []
         self.sent_at = []
+        # Frames per COB-ID, so that count() is O(1): the stepped rig polls it every 0.5 ms
+        # while it waits for an answer, and a scan of every frame so far (some 10 000 after
+        # 200 SYNCs) held this lock and the GIL from the threads it waited for. Beside two
+        # CPU hogs that once stalled a master's answer past 5 s.
+        self._counts = collections.Counter()
         self.notifier = can.Notifier(self.bus, [self], timeout=0.1)
 
     def on_message_received(self, msg):
         with self._lock:
             self.frames.append((self._clock(), msg.arbitration_id, bytes(msg.data)))
             self.sent_at.append(msg.timestamp)  # wall clock, set by the sending bus
+            self._counts[msg.arbitration_id] += 1
 
     def of(self, cob_id, since=float('-inf')):
         with self._lock:
@@ -52,7 +59,7 @@ class Recorder(can.Listener):
 
     def count(self, cob_id):
         with self._lock:
-            return sum(1 for _, c, _ in self.frames if c == cob_id)
+            return self._counts[cob_id]
 
     def sent_times(self, cob_id):
         """Send times (wall clock, from the frames' timestamps) of every frame of cob_id."""

@@ -36,6 +36,13 @@ def _rpdos(rig, since=0):
     return frames
 
 
+def _kill(master, bus):
+    """Make a master vanish as a SIGKILLed process does: not one more frame from it."""
+    master._stop.set()
+    master.network.notifier.stop(1.0)  # its receive thread first: it would read a closed bus
+    bus.shutdown()
+
+
 def _heartbeats_seen(rig, count):
     """Return True once every node's heartbeat was on the bus at least `count` times."""
     nodes = [d.node_id for d in rig.config.drives] + [e.node_id for e in rig.config.encoders]
@@ -164,8 +171,7 @@ def test_a_new_master_moves_nothing_a_dead_master_left_enabled_until_it_commands
         rig.sync()
     target = _rpdos(rig)[-1][2]
     assert abs(target - rig.mock.positions[-1]) > 100, (target, rig.mock.positions[-1])
-    rig.bus.shutdown()  # the master's process is gone: not one more frame from it
-    rig.master._stop.set()
+    _kill(rig.master, rig.bus)
     stood = rig.mock.positions.copy()
 
     since = len(rig.recorder.every())
@@ -200,8 +206,7 @@ def test_a_new_master_sends_a_drive_nothing_until_it_has_heard_where_it_is(
         if k % 5 == 0:
             rig.generator.command_feed(0.1, 0.05, now=rig.sim())
         rig.sync()
-    rig.bus.shutdown()  # the master's process is gone: not one more frame from it
-    rig.master._stop.set()
+    _kill(rig.master, rig.bus)
     stood = rig.mock.positions.copy()
     assert np.abs(stood).min() > 100, stood  # a target of 0 would move every drive
     drive = rig.config.drives[0]
