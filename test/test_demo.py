@@ -99,8 +99,12 @@ def check_the_can_trace(trace, summary):
     """Read the bridge's trace of the run frame by frame: SYNCs out, RPDOs out, TPDOs in."""
     assert summary['can_trace'] == str(trace)
     counts = collections.Counter()
+    commanded_unheard = set()  # drives sent an RPDO before their first TPDO was in
     for msg in can.LogReader(str(trace)):
         counts[msg.arbitration_id, 'rx' if msg.is_rx else 'tx'] += 1
+        node = msg.arbitration_id - 0x200
+        if not msg.is_rx and 1 <= node <= 19 and not counts[0x180 + node, 'rx']:
+            commanded_unheard.add(node)
     syncs = counts[0x80, 'tx']
     assert syncs >= summary['wall_time_s'] / 0.01 * 0.5  # SYNC every 10 ms over the run
     drives, encoders = range(1, 20), range(33, 39)
@@ -111,9 +115,14 @@ def check_the_can_trace(trace, summary):
                for i in encoders)
     # udp_multicast hands the bridge its own frames back: traced once, as sent.
     assert counts[0x80, 'rx'] == 0 and not any(counts[0x200 + i, 'rx'] for i in drives)
-    # A control cycle sends one RPDO to each of the 19 drives.
-    rpdos = {counts[0x200 + i, 'tx'] for i in drives}
-    assert len(rpdos) == 1 and rpdos.pop() >= syncs / 2
+    # A control cycle sends one RPDO to each of the 19 drives, from each drive's first TPDO on:
+    # before it, the master does not know where the drive is and sends it nothing (traced
+    # sends come back by the loopback, after the send: one before the drive's first TPDO was
+    # sent before the master could have heard it). The first cycles may find some drives'
+    # first TPDO not yet in, so the counts may differ by those cycles.
+    assert not commanded_unheard, commanded_unheard
+    rpdos = [counts[0x200 + i, 'tx'] for i in drives]
+    assert max(rpdos) - min(rpdos) <= 3 and min(rpdos) >= syncs / 2, rpdos
 
 
 def check_the_bag(bag, summary):
