@@ -301,15 +301,16 @@ def test_bridge_killed_mid_motion_pauses_and_goes_on_when_a_bridge_is_back(ros, 
         assert abs(feed[0] - stood) <= 2 * 0.005 + 0.002, (feed[:3], stood)
         assert np.all(np.diff(feed) > 0) and np.max(np.diff(feed)) <= 0.005 + 1e-9
         # The bridge reports what the drive said: each joint_states this test heard from the
-        # new bridge is the feed on the wire at its stamp, within one report period of motion
-        # (50 ms at the planner's 0.1 m/s) and the feed tolerance.
+        # new bridge carries a feed the drive reported on the wire shortly before its stamp
+        # (the stamp is the publish time; the value the newest TPDO the master had handled).
+        # Shortly: 0.25 s, for a receive thread that a loaded machine holds back (seen beside
+        # two CPU hogs: 143 ms, a report of 0.0547 m stamped when the wire said 0.0690 m).
+        # Never a value from after the stamp, nor one the drive never had.
         heard = [(stamp(m), m.position[-1]) for m in stamped_after(rig.states, restarted)
                  if math.isfinite(m.position[-1])]
         assert heard
-        times = np.array([at for at, _ in wire])
         for at, feed_m in heard:
-            i = int(np.searchsorted(times, at, side='right'))
-            near = [feed_m_wire for _, feed_m_wire in wire[max(i - 6, 0):i + 1]]
+            near = [feed_m_wire for t, feed_m_wire in wire if at - 0.25 <= t <= at + 0.001]
             assert near and min(abs(feed_m - w) for w in near) <= 0.002, (at - restarted,
                                                                           feed_m, near)
         # Logged once per silence, not per check (a bridge starting up on a loaded machine
