@@ -304,7 +304,9 @@ def test_bus_load_of_the_default_layout():
 
 def test_nodes_that_do_not_answer_are_reported_and_nothing_moves():
     # the robot's encoder modules have other ids than the configuration says
-    rig = SteppedRig(sdo_timeout=0.05, mock_overrides={'encoder_node_ids': list(range(40, 46))})
+    # 0.15 s: short, for the six silent modules' timeouts; long enough that a loaded machine's
+    # answers of the drives come in time (0.05 s once failed a drive beside two CPU hogs).
+    rig = SteppedRig(sdo_timeout=0.15, mock_overrides={'encoder_node_ids': list(range(40, 46))})
     try:
         rig.master.enable(True)
         rig.sync_until(lambda: all(s == ol.OPERATION_ENABLED

@@ -71,9 +71,10 @@ def test_demo_follows_the_s_bend_to_done_within_limits(tmp_path):
     # The planner keeps the tip on the path; the mock robot tracks the commands closely.
     assert summary['tip_deviation_mm'] < 0.5
     # The fitted lag lies inside the window searched, not at its end (a fit that could not
-    # find the lag would show as a tracking error).
+    # find the lag would show as a tracking error). The window is three command periods (0.6 s
+    # here): beside two CPU hogs the lag was 0.5 s once, twice a quiet machine's.
     if summary['ok']:
-        assert 0.0 < summary['tracking_lag_ms'] < 1e3 * demo_report.MIN_LAG_SEARCH
+        assert 0.0 < summary['tracking_lag_ms'] < summary['tracking_lag_window_ms']
     for name in ('envelope.png', 'joints.png'):
         path = tmp_path / name
         width, height = png_size(path)

@@ -478,11 +478,16 @@ class DriveMaster:
         Configure one node by SDO (three attempts); True when it is configured.
 
         A boot-up message during the transfer undoes what was written: configure again.
+        An attempt that failed waits one SDO timeout before the next: an answer that came too
+        late for it (a loaded machine) is then in, and canopen's client drops it at the next
+        request, instead of taking it for the answer to that request ("Unexpected response").
         """
         assert self.network is not None  # configured
         node = self.network[status.node_id]
         assert isinstance(node, canopen.RemoteNode)  # configure() adds only RemoteNodes
         for attempt in range(3):
+            if attempt:
+                time.sleep(self.config.sdo_timeout)
             with self._lock:
                 boots = status.boots
             try:

@@ -212,6 +212,7 @@ def _measured_figures(summary, run, thresholds):
     lag, rms, worst = tracking_error(c_time, c_pos, run.commands.names, m_time[moving],
                                      m_pos[moving], run.measured.names)
     summary['tracking_lag_ms'] = _rounded(lag * 1e3, 1)
+    summary['tracking_lag_window_ms'] = _rounded(lag_search_window(c_time) * 1e3, 1)
     summary['tracking_error_deg_rms'] = _rounded(np.degrees(rms), 4)
     summary['tracking_error_deg_max'] = _rounded(np.degrees(worst))
 
@@ -323,6 +324,12 @@ def max_bending(pitch, yaw):
     return float(np.max(bending)) if bending.size else 0.0
 
 
+def lag_search_window(c_time):
+    """Return the longest lag (s) the tracking fit tries for commands sent at `c_time`."""
+    period = float(np.median(np.diff(c_time))) if len(c_time) > 1 else 0.0
+    return max(3.0 * period, MIN_LAG_SEARCH)
+
+
 def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names):
     """
     Return how the measured joints follow the commands: (lag s, RMS rad, max rad).
@@ -338,9 +345,8 @@ def tracking_error(c_time, c_pos, c_names, m_time, m_pos, m_names):
                if name in m_names]
     if len(c_time) < 2 or len(m_time) == 0 or not columns:
         return float('nan'), float('nan'), float('nan')
-    period = float(np.median(np.diff(c_time)))
     best = (float('nan'), float('inf'), float('nan'))
-    for lag in np.arange(0.0, max(3.0 * period, MIN_LAG_SEARCH) + 1e-9, 0.005):
+    for lag in np.arange(0.0, lag_search_window(c_time) + 1e-9, 0.005):
         inside = (m_time - lag >= c_time[0]) & (m_time - lag <= c_time[-1])
         if np.count_nonzero(inside) < 3:
             continue
