@@ -39,7 +39,6 @@ class Recorder(can.Listener):
         self._clock = clock
         self._lock = threading.Lock()
         self.frames = []
-        self.sent_at = []
         # Frames per COB-ID, so that count() is O(1): the stepped rig polls it every 0.5 ms
         # while it waits for an answer, and a scan of every frame so far (some 10 000 after
         # 200 SYNCs) held this lock and the GIL from the threads it waited for. Beside two
@@ -50,7 +49,6 @@ class Recorder(can.Listener):
     def on_message_received(self, msg):
         with self._lock:
             self.frames.append((self._clock(), msg.arbitration_id, bytes(msg.data)))
-            self.sent_at.append(msg.timestamp)  # wall clock, set by the sending bus
             self._counts[msg.arbitration_id] += 1
 
     def of(self, cob_id, since=float('-inf')):
@@ -60,11 +58,6 @@ class Recorder(can.Listener):
     def count(self, cob_id):
         with self._lock:
             return self._counts[cob_id]
-
-    def sent_times(self, cob_id):
-        """Send times (wall clock, from the frames' timestamps) of every frame of cob_id."""
-        with self._lock:
-            return [s for (_, c, _), s in zip(self.frames, self.sent_at) if c == cob_id]
 
     def every(self):
         with self._lock:
@@ -84,6 +77,19 @@ class FlakyBus(VirtualBus):
         if self.failing:
             raise can.CanOperationError('Transmit buffer full (simulated)', 105)
         super().send(msg, timeout)
+
+
+class PeriodicSendRecordingBus(VirtualBus):
+    """A virtual bus that keeps every periodic send it is asked for, and the task it started."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.periodic_sends = []
+
+    def send_periodic(self, msgs, period, *args, **kwargs):
+        task = super().send_periodic(msgs, period, *args, **kwargs)
+        self.periodic_sends.append((msgs, period, task))
+        return task
 
 
 class DeafBus(VirtualBus):

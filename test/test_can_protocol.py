@@ -11,7 +11,7 @@ the speed of the machine. No ROS here.
 import struct
 import time
 
-from can_rig import FlakyBus, Rig, SteppedRig
+from can_rig import FlakyBus, PeriodicSendRecordingBus, Rig, SteppedRig
 import numpy as np
 import pytest
 from ros_support import wait_for
@@ -129,20 +129,28 @@ def test_every_sync_is_answered_by_one_tpdo_and_one_rpdo_per_drive(rig):
 
 
 def test_the_master_produces_sync_at_the_control_period():
-    """The production path: python-can's periodic SYNC (kernel-timed on SocketCAN)."""
-    rig = Rig()
+    """
+    The production path: the SYNC is python-can's periodic send (kernel-timed on SocketCAN).
+
+    The test judges what the master asks of it, the frame and the period, and that the cycle
+    runs on the SYNCs it sends. How punctually the sender keeps that period is the transport's
+    and the machine's: a test cannot judge it without judging the machine (`make bench` measures
+    it, as the jitter of joint_states).
+    """
+    rig = Rig(bus_class=PeriodicSendRecordingBus)
     try:
-        wait_for(lambda: len(rig.recorder.of(ol.SYNC_COB_ID)) > 60, 10.0, what='60 SYNCs')
-        sent = np.array(rig.recorder.sent_times(ol.SYNC_COB_ID)[5:])
-        # The rate as the slope of send time over SYNC count: python-can's sender keeps
-        # absolute due times, so a late frame does not shift the ones after it.
-        period = np.polyfit(np.arange(len(sent)), sent, 1)[0]
-        assert period == pytest.approx(0.01, rel=0.1), period
+        wait_for(lambda: rig.recorder.count(ol.SYNC_COB_ID) > 20, 10.0, what='20 SYNCs')
+        assert len(rig.bus.periodic_sends) == 1, rig.bus.periodic_sends
+        message, period, task = rig.bus.periodic_sends[0]
+        assert (message.arbitration_id, bytes(message.data), message.is_extended_id) == (
+            ol.SYNC_COB_ID, b'', False)
+        assert period == rig.config.control_period == 0.01
+        assert task.period == period  # python-can took it as asked
         assert rig.master.snapshot().sync_running
         # the cycle runs on the drives' answers: targets keep coming as SYNCs do
         feed = rig.config.drives[-1]
-        count = len(rig.recorder.of(feed.rpdo_cob_id))
-        wait_for(lambda: len(rig.recorder.of(feed.rpdo_cob_id)) > count + 20, 10.0,
+        count = rig.recorder.count(feed.rpdo_cob_id)
+        wait_for(lambda: rig.recorder.count(feed.rpdo_cob_id) > count + 20, 10.0,
                  what='20 more feed targets')
     finally:
         rig.close()
