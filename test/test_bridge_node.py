@@ -176,10 +176,11 @@ def test_measured_joint_states_follow_the_commands_every_50_ms(settled_heap, ros
     print(f'joint_states arrival p99 jitter {arrival_p99 * 1e3:.2f} ms')
     print(f'joint_states period: mean {mean * 1e3:.2f} ms, p99 jitter {p99 * 1e3:.2f} ms '
           f'({len(periods)} periods)')
-    # The configured period, not another rate; how closely it is held (mean and jitter) is
-    # speed, measured by the bench: a machine doing twice the work it has cores for skips
-    # timer periods here.
-    assert 0.5 * 0.05 <= mean <= 2.0 * 0.05
+    # The configured period, not another rate: the bridge's timer runs at it, and the messages
+    # never come faster. How closely a busy machine holds it (a mean above it, the jitter) is
+    # the machine's speed, measured by the bench.
+    assert bridge._state_timer.timer_period_ns == 50_000_000
+    assert mean >= 0.9 * 0.05
     # at rest after the last command: measured settles on the last setpoint (2 encoder counts)
     wait_for(lambda: np.max(np.abs(np.array(states.last().position[:12])
                                    - bridge.generator.position)) <= 2 / 2607.6
