@@ -21,12 +21,30 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 
 import pytest  # noqa: E402 - the environment above must be set before rclpy is imported
 
-from ros_support import RosHarness  # noqa: E402
+from ros_support import dds_participants, RosHarness, wait_for  # noqa: E402
+
+
+def _no_dds_participant_left():
+    """
+    Wait until no DDS participant of an earlier test is left in this process; fail if one is.
+
+    Two participants in one process can deadlock Fast DDS for good (RosHarness.shutdown says
+    how), so a test starts only when the one before has gone. Nodes of an ended test may
+    still wait for the garbage collector (rclpy's LifecycleNode keeps its state machine, and
+    with it the node's handle, until then); a node whose thread still runs never goes.
+    """
+    def none_left():
+        gc.collect()
+        return dds_participants() == 0
+    wait_for(none_left, 10.0, interval=0.2,
+             what='the DDS participants of earlier tests to go (a node of one of them is '
+                  'still alive: a thread of an undestroyed node keeps it)')
 
 
 @pytest.fixture
 def ros():
     """Yield an rclpy context, helper node and spinning executor; shut them down after."""
+    _no_dds_participant_left()
     harness = RosHarness()
     try:
         yield harness

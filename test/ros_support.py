@@ -10,6 +10,7 @@ Two ways a test talks to the nodes:
 Waiting is always for a condition with a deadline (`wait_for`), never a fixed sleep.
 """
 
+import os
 import socket
 import threading
 import time
@@ -76,6 +77,18 @@ class Recording:
             self._items.clear()
 
 
+def dds_participants():
+    """Count the Fast DDS participants alive in this process (one event thread, dds.ev.N, each)."""
+    count = 0
+    for task in os.listdir('/proc/self/task'):
+        try:
+            with open(f'/proc/self/task/{task}/comm') as comm:
+                count += comm.read().startswith('dds.ev.')
+        except OSError:  # the thread ended meanwhile
+            pass
+    return count
+
+
 class RosHarness:
     """
     An rclpy context with a helper node; every node spins in a thread of its own.
@@ -88,7 +101,7 @@ class RosHarness:
     def __init__(self, name='test_harness'):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self._spinning = []  # (executor, thread)
+        self._spinning = []  # (executor, thread, node)
         self.node = self.add_node(rclpy.create_node(name, context=self.context))
 
     def add_node(self, node):
@@ -98,16 +111,15 @@ class RosHarness:
         thread = threading.Thread(target=self._spin, args=(executor,), daemon=True,
                                   name=f'spin_{node.get_name()}')
         thread.start()
-        self._spinning.append((executor, thread))
+        self._spinning.append((executor, thread, node))
         return node
 
     def remove_node(self, node):
         """Stop spinning `node` (the caller destroys it)."""
         for entry in list(self._spinning):
-            executor, thread = entry
-            if node in executor.get_nodes():
+            executor, thread, spun = entry
+            if spun is node:
                 executor.shutdown(timeout_sec=2.0)
-                executor.remove_node(node)
                 thread.join(timeout=5.0)
                 self._spinning.remove(entry)
 
@@ -141,11 +153,23 @@ class RosHarness:
                  what=f'{count} subscriber(s) on {publisher.topic_name}')
 
     def shutdown(self):
-        for executor, _ in self._spinning:
+        """
+        Stop every executor, destroy every node it spun, and shut the context down.
+
+        The nodes are this harness's to destroy: rclpy's `Executor.shutdown` forgets its
+        nodes without destroying them. A node left alive keeps its threads (a planner's path
+        intake, a bridge's CAN master) and, through them, its context's DDS participant. A
+        pytest process that kept 16 of them hung for good in Fast DDS on a later test's
+        teardown: destroying a writer of one participant delivers its removal to another in
+        the same process, whose event thread held that participant's discovery lock to drop a
+        killed subprocess (eProsima/Fast-DDS #6193, #6502, open). One participant at a time
+        in this process leaves nobody to deliver to.
+        """
+        for executor, _, _ in self._spinning:
             executor.shutdown(timeout_sec=2.0)
-        for executor, _ in self._spinning:
-            for node in list(executor.get_nodes()):
-                node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        for _, thread in self._spinning:
+        for _, thread, _ in self._spinning:
             thread.join(timeout=5.0)
+        for _, _, node in reversed(self._spinning):
+            node.destroy_node()
+        self._spinning.clear()
+        rclpy.try_shutdown(context=self.context)
