@@ -16,8 +16,10 @@ rig's clock), as a CAN analyser on can0 would.
 
 import collections
 import itertools
+import sys
 import threading
 import time
+import traceback
 
 import can
 from can.interfaces.virtual import VirtualBus
@@ -29,6 +31,7 @@ from snake_path_follower.hardware.mock_robot import MockRobot
 from snake_path_follower.hardware.setpoints import SetpointGenerator
 
 _channels = itertools.count()
+ANSWER_WAIT = 20.0  # s of real time a SteppedRig waits for the master to answer a SYNC
 
 
 class Recorder(can.Listener):
@@ -189,8 +192,31 @@ class SteppedRig(Rig):
             self._sync_bus.send(can.Message(arbitration_id=ol.SYNC_COB_ID, data=b'',
                                             is_extended_id=False))
             if answered:
-                wait_for(lambda: self.recorder.count(self._answer) > before, 5.0,
-                         interval=0.0005, what=f'the master to answer SYNC {self.steps}')
+                # Real time only bounds how long a test waits: an answer takes 1-2 ms, but a
+                # fresh-clone suite beside two CPU hogs once waited past 5 s for one (not
+                # reproduced in isolation). Failing then says who did not answer.
+                try:
+                    wait_for(lambda: self.recorder.count(self._answer) > before, ANSWER_WAIT,
+                             interval=0.0005, what=f'the master to answer SYNC {self.steps}')
+                except AssertionError as error:
+                    raise AssertionError(f'{error}\n{self._unanswered()}') from None
+
+    def _unanswered(self):
+        """Say who did not answer a SYNC: the drives (their TPDOs) or the master, and where."""
+        pacer = self.master._pacer
+        tpdos = {d.name: self.recorder.count(d.tpdo_cob_id) for d in self.config.drives}
+        frames = {}
+        for thread in threading.enumerate():
+            frame = sys._current_frames().get(thread.ident)
+            if thread is not threading.current_thread() and frame is not None:
+                frames[thread.name] = ''.join(traceback.format_stack(frame, limit=5))
+        snapshot = self.master.snapshot()
+        stacks = '\n'.join(f'--- {name}\n{stack}' for name, stack in frames.items())
+        return (f'SYNCs sent {self.recorder.count(ol.SYNC_COB_ID)}; TPDOs per drive (fewest, '
+                f'most) {min(tpdos.values())}, {max(tpdos.values())}; pacing drive '
+                f'{pacer.pacing}, answers counted {pacer.answered}, handled {pacer._handled}; '
+                f'master cycles {self.master.cycles}, motion allowed {snapshot.motion_allowed}, '
+                f'hold {snapshot.hold_reason!r}\n{stacks}')
 
     def sync_until(self, predicate, max_syncs, what):
         """SYNC until `predicate()` is true; fail after `max_syncs`; return the SYNCs taken."""
