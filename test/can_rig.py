@@ -192,9 +192,9 @@ class SteppedRig(Rig):
             self._sync_bus.send(can.Message(arbitration_id=ol.SYNC_COB_ID, data=b'',
                                             is_extended_id=False))
             if answered:
-                # Real time only bounds how long a test waits: an answer takes 1-2 ms, but a
-                # fresh-clone suite beside two CPU hogs once waited past 5 s for one (not
-                # reproduced in isolation). Failing then says who did not answer.
+                # Real time only bounds how long a test waits: a fresh-clone suite beside two
+                # CPU hogs once waited past 5 s for an answer (not reproduced in isolation).
+                # Failing then says who did not answer.
                 try:
                     wait_for(lambda: self.recorder.count(self._answer) > before, ANSWER_WAIT,
                              interval=0.0005, what=f'the master to answer SYNC {self.steps}')

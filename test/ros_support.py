@@ -162,8 +162,8 @@ class RosHarness:
         pytest process that kept 16 of them hung for good in Fast DDS on a later test's
         teardown: destroying a writer of one participant delivers its removal to another in
         the same process, whose event thread held that participant's discovery lock to drop a
-        killed subprocess (eProsima/Fast-DDS #6193, #6502, open). One participant at a time
-        in this process leaves nobody to deliver to.
+        remote participant whose lease ran out (eProsima/Fast-DDS #6193, #6502, open). One
+        participant at a time in this process leaves nobody to deliver to.
         """
         for executor, _, _ in self._spinning:
             executor.shutdown(timeout_sec=2.0)
